@@ -29,11 +29,13 @@ class Weights:
 class SolverOptions:
     """IPOPT termination for one mode."""
 
-    max_iter: int = 300
+    max_iter: int = 800  # the binding limit (deterministic); ~3.5 ms per iteration compiled
     tol: float = 1e-4
     acceptable_tol: float = 1e3  # effectively off: see the acceptable_* notes in backend/nlp.py
     acceptable_iter: int = 5
-    max_cpu_time: float = 5.0
+    # a safety net only: a solve stopped by CPU time depends on machine load, so the same
+    # seed could give different rows; iteration caps do not
+    max_cpu_time: float = 60.0
     obj_change_tol: float = 1e-3  # "acceptable" needs the cost's relative change below this
 
 
@@ -48,7 +50,7 @@ class RelaxedMode:
 
     max_iter_min: int = 3
     max_iter_max: int = 15
-    max_cpu_time: float = 0.5
+    max_cpu_time: float = 10.0  # safety net; the iteration cap is what stops a relaxed solve
     weight_scale: tuple[float, float] = (0.2, 1.0)
 
 
@@ -64,12 +66,17 @@ class PlannerConfig:
     # arm-arm self-collision pairs kept in the optimizer: those involving the distal bodies
     # (the wrist and gripper are what folds back onto the shoulder); labels check all pairs
     self_collision_bodies: tuple[str, ...] = ("link06", "gripperStator", "gripperMover")
-    jit: bool = False  # JIT-compile the SX parts with the system C compiler
+    # "auto": compile the NLPs to C when a C compiler works (planner/backend/native.py), else
+    # interpret them; "native" / "python" force one
+    backend: str = "auto"
     ipopt_print_level: int = 0  # 5 prints IPOPT's iteration log (debugging)
     weights: Weights = field(default_factory=Weights)
     converged: SolverOptions = field(default_factory=SolverOptions)
     relaxed: RelaxedMode = field(default_factory=RelaxedMode)
-    astar_max_expansions: int = 3000
+    astar_max_expansions: int = 1500
+    # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
+    # the back end shortens anyway
+    astar_heuristic_weight: float = 2.0
 
     def __post_init__(self) -> None:
         if self.knots < 6:

@@ -101,8 +101,8 @@ class ExpertPlanner:
             self._field = FloorField.from_floor_grid(scene.floor, FLOOR_BAND)
             self._world = scene.collision_world()
             self._checker = Checker(self.robot, self._world)
-        self.nlp.holder.esdf = scene.esdf
-        self.ik.holder.esdf = scene.esdf
+        self.nlp.problem.bind(scene.esdf)
+        self.ik.problem.bind(scene.esdf)
 
     def _exact_free(self, q) -> bool:
         """Exact (python-fcl hulls) freedom from the scene and from self-collision."""
@@ -197,7 +197,7 @@ class ExpertPlanner:
                 return None, 0.0, f"ik_{ik.reason}", {}
             q_goal = ik.q
         res = hybrid_astar(self._field, self.footprint, task.start_q[:3], q_goal[:3], kappa_max=self.robot.kappa_max,
-                           max_expansions=self.cfg.astar_max_expansions)  # fmt: skip
+                           max_expansions=self.cfg.astar_max_expansions, heuristic_weight=self.cfg.astar_heuristic_weight)  # fmt: skip
         info = {"astar_expansions": res.expansions, "astar_reason": res.reason}
         if res.path is None:
             return None, 0.0, f"astar_{res.reason}", info

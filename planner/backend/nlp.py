@@ -6,8 +6,10 @@ construction and curvature is ``|dtheta_i| / |s_i|``), and the arm joints at kno
 ``q_0`` is the start, a parameter, so the first waypoint equals the current configuration
 exactly. Parameters carry the task
 (start, target goal-sphere positions, duration, front-end guess, weight scales); the scene
-enters through the swappable ESDF callback. So the symbolic graph and the IPOPT instances
-are built once per robot and configuration and reused for every scene and task.
+enters through the ESDF function that ``problem.ESDFProblem`` binds to a grid before each
+solve (compiled C by default, see ``native.py``). So the symbolic graph, its generated code
+and the IPOPT instances are built once per robot and configuration and reused for every
+scene and task.
 
 Terms (each from ``planner.costs``, the definitions the rewards use):
 - goal: ``d_goal^2`` of the gripper goal spheres at the last knot (cost) and
@@ -35,8 +37,31 @@ from planner.config import PlannerConfig
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
 
-from .esdf_callback import ESDFCallback, ESDFHolder
+from .problem import ESDFProblem
 from .self_collision import SelfCollisionTerms
+
+
+#: IPOPT options every trajectory solve shares (termination options are per mode)
+_BASE_OPTS = {
+    "ipopt.sb": "yes",
+    "print_time": False,
+    # L-BFGS: the exact Lagrangian Hessian of this problem generates ~150 MB of C (every
+    # knot's spheres depend on all earlier base arcs), and interpreted it costs ~0.6 s per
+    # iteration; the IK, with 9 variables, does use exact Hessians
+    "ipopt.hessian_approximation": "limited-memory",
+    "ipopt.limited_memory_max_history": 10,
+    # "Acceptable" = feasible to 0.1 % of every (normalized) limit while the cost has
+    # stopped moving for acceptable_iter iterations. The dual-infeasibility part of
+    # IPOPT's error is switched off for it: the ESDF's trilinear gradient is only
+    # piecewise smooth, so it never settles below ~1 (REMANI's L-BFGS likewise stops
+    # on relative cost change).
+    "ipopt.acceptable_compl_inf_tol": 1e-3,
+    "ipopt.acceptable_constr_viol_tol": 1e-3,
+    "ipopt.acceptable_dual_inf_tol": 1e10,
+    "ipopt.mu_strategy": "adaptive",
+    "ipopt.warm_start_init_point": "no",
+    "error_on_fail": False,
+}
 
 
 @dataclass
@@ -56,19 +81,34 @@ class TrajectoryNLP:
 
     def __init__(self, robot: RobotModel, cfg: PlannerConfig) -> None:
         self.robot, self.cfg = robot, cfg
-        self.holder = ESDFHolder()
-        self._solvers: dict[tuple, ca.Function] = {}
-        self._build()
+        Kn = cfg.knots
+        self.n_conf = Kn + (Kn - 1 if cfg.midpoint_checks else 0)
+        n_pts = robot.spheres.count * self.n_conf
+        self.esdf_name = f"esdf_{n_pts}"
+        self._bounds()
+        self.problem = ESDFProblem(f"traj_k{Kn}", self._make_problem, {self.esdf_name: n_pts}, _BASE_OPTS, cfg.backend)
+
+    @property
+    def backend(self) -> str:
+        return self.problem.backend
 
     # ------------------------------------------------------------------ symbolic problem
-    def _build(self) -> None:
+    def _bounds(self) -> None:
+        robot, n1 = self.robot, self.cfg.knots - 1
+        self.lbg = np.concatenate([np.full(n1, -np.inf), np.full(n1, -1.0), np.full(n1, -1.0), np.full(6 * n1, -1.0), [0.0]])
+        self.ubg = np.concatenate([np.full(n1, 1e-8), np.full(n1, 1.0), np.full(n1, 1.0), np.full(6 * n1, 1.0), [1.0]])
+        self.lbx = np.concatenate([np.full(2 * n1, -1e19), np.tile(robot.arm_lower, n1)])
+        self.ubx = np.concatenate([np.full(2 * n1, 1e19), np.tile(robot.arm_upper, n1)])
+
+    def _make_problem(self, esdf_fns: dict) -> dict:
+        """The MX problem. Per-configuration pieces (FK, self-collision) are small SX functions
+        *mapped* over the knots, so the graph (and the generated C) stays compact."""
         robot, cfg = self.robot, self.cfg
         Kn, S, G = cfg.knots, robot.spheres.count, len(robot.goal_points_local)
-        w = cfg.weights
+        n_conf, w = self.n_conf, cfg.weights
         fk = K.casadi_fk_function(robot)
 
-        # Everything but the ESDF lookup is an SX graph (scalar-op MX graphs are ~10x slower);
-        # the MX problem below only composes it with the ESDF callback.
+        # ---- SX: decision variables and parameters -> knots
         U = ca.SX.sym("U", 2, Kn - 1)  # per segment: signed arc length s_i (m), heading change (rad)
         A = ca.SX.sym("A", 6, Kn - 1)  # arm joints at knots 1..K-1
         q0 = ca.SX.sym("q0", 9)
@@ -87,113 +127,74 @@ class TrajectoryNLP:
             base.append(ca.vertcat(x + chord * ca.cos(th + half), y + chord * ca.sin(th + half), th + dth_i))
         X = ca.vertcat(ca.horzcat(*base[1:]), A)  # 9 x (K-1)
         Q = ca.horzcat(q0, X)  # 9 x K
-        configs = [Q]
-        if cfg.midpoint_checks:
-            configs.append(0.5 * (Q[:, :-1] + Q[:, 1:]))
-        Qall = ca.horzcat(*configs)
-        n_conf = Kn + (Kn - 1 if cfg.midpoint_checks else 0)
-        spheres_all, goal_all, _, _ = fk.map(n_conf)(Qall)  # 3 x (S n_conf), 3 x (G n_conf)
+        Qall = ca.horzcat(Q, 0.5 * (Q[:, :-1] + Q[:, 1:])) if cfg.midpoint_checks else Q
 
-        radii = np.tile(robot.spheres.radius, n_conf)
-        d_sym = ca.SX.sym("d", 1, S * n_conf)
-        obst_fn = ca.Function("obst", [d_sym], [ca.sum2(C.collision_penalty(d_sym - ca.DM(radii).T)) / (S * n_conf)])
+        xs = ca.vertcat(ca.reshape(U, -1, 1), ca.reshape(A, -1, 1))
+        p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), scale_obst, scale_smooth)
+        self.knots_fn = ca.Function("knots", [xs, p], [Q], ["x", "p"], ["Q"])
+        conf_fn = ca.Function("configs", [xs, p], [Qall])
 
-        # goal at the last knot
-        g_last = goal_all[:, (Kn - 1) * G : Kn * G]
-        d_goal2 = ca.sumsqr(g_last - goal) / G
-        J_goal = d_goal2
-
-        # self-collision: arm spheres vs the base box, arm-arm sphere pairs
-        self_terms = SelfCollisionTerms(robot, cfg)
-        J_self_terms = [self_terms(spheres_all[:, k * S : (k + 1) * S], Q[:, k]) for k in range(1, Kn)]
-        J_self = ca.sum1(ca.vertcat(*J_self_terms)) / (len(J_self_terms) * self_terms.count)
-
-        # smoothness (Appendix A eq. smooth_reward on the knots) and joint accelerations
-        Sk_list = [spheres_all[:, k * S : (k + 1) * S] for k in range(Kn)]
-        J_ss = C.sphere_second_difference_sum(Sk_list) / ((Kn - 2) * S)
+        # base and joint terms, and the constraints, straight on the knots
         ddQ = Q[:, 2:] - 2 * Q[:, 1:-1] + Q[:, :-2]
         J_sj = ca.sumsqr(ddQ) / ((Kn - 2) * 9)
-
-        # base: the curvature term of Appendix A on the knots
-        dx, dy, _, dth = C.base_deltas(Q[0, :], Q[1, :], Q[2, :])
-        kappa = C.curvature(dx, dy, dth)
-        J_curv = ca.sum2(C.curvature_penalty(kappa, robot.kappa_max)) / (Kn - 1)
+        dx, dy, _, dth = C.base_deltas(Q[0, :], Q[1, :], Q[2, :])  # the curvature term of Appendix A
+        J_curv = ca.sum2(C.curvature_penalty(C.curvature(dx, dy, dth), robot.kappa_max)) / (Kn - 1)
         J_reg = ca.sumsqr(X - guess) / ((Kn - 1) * 9)
         J_len = ca.sumsqr(U[0, :]) / (Kn - 1)  # mild preference for short base motion
-
-        J_rest = (
-            w.goal * J_goal
-            + scale_obst * w.self_collision * J_self
-            + scale_smooth * (w.smooth_sphere * J_ss + w.smooth_joint * J_sj)
-            + w.curvature * J_curv
-            + w.regularize * J_reg
-            + w.path_length * J_len
-        )
-
-        # constraints
+        J_q = scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len
+        q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit
         v, om, oma = robot.max_linear_velocity, robot.max_angular_velocity, float(robot.velocity_limit[3])
         curv_g = U[1, :] ** 2 - (robot.kappa_max**2) * U[0, :] ** 2  # <= 0: |dtheta| <= kappa_max |s|
-        g_list = [curv_g.T, (U[0, :] / (dt * v)).T, (U[1, :] / (dt * om)).T]
         dq = (Q[3:, 1:] - Q[3:, :-1]) / (dt * oma)
-        g_list.append(ca.reshape(dq, -1, 1))
-        g_list.append(d_goal2 / cfg.goal_tolerance_m**2)
-        g = ca.vertcat(*g_list)
-        n1 = Kn - 1
-        self.lbg = np.concatenate([np.full(n1, -np.inf), np.full(n1, -1.0), np.full(n1, -1.0), np.full(6 * n1, -1.0), [0.0]])
-        self.ubg = np.concatenate([np.full(n1, 1e-8), np.full(n1, 1.0), np.full(n1, 1.0), np.full(6 * n1, 1.0), [1.0]])
-        lbx = np.concatenate([np.full(2 * n1, -1e19), np.tile(robot.arm_lower, n1)])
-        ubx = np.concatenate([np.full(2 * n1, 1e19), np.tile(robot.arm_upper, n1)])
-        self.lbx, self.ubx = lbx, ubx
+        _, g_last, _, _ = fk(Q[:, -1])
+        d_goal2 = ca.sumsqr(g_last - goal) / G  # goal: d_goal^2 at the last knot (Appendix A)
+        g = ca.vertcat(curv_g.T, (U[0, :] / (dt * v)).T, (U[1, :] / (dt * om)).T, ca.reshape(dq, -1, 1),
+                       d_goal2 / cfg.goal_tolerance_m**2)  # fmt: skip
+        g_fn = ca.Function("g", [xs, p], [g, d_goal2])
 
-        p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), scale_obst, scale_smooth)
-        xs = ca.vertcat(ca.reshape(U, -1, 1), ca.reshape(A, -1, 1))
-        self.knots_fn = ca.Function("knots", [xs, p], [ca.horzcat(q0, X)], ["x", "p"], ["Q"])
-        # three functions so each derivative only differentiates what it needs
-        jit = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}} if cfg.jit else {}
-        sph_fn = ca.Function("spheres", [xs, p], [spheres_all], ["x", "p"], ["spheres"], jit)
-        rest_fn = ca.Function("J_rest", [xs, p], [J_rest], ["x", "p"], ["J_rest"], jit)
-        g_fn = ca.Function("g", [xs, p], [g], ["x", "p"], ["g"], jit)
-        # MX composition: SX geometry -> ESDF callback -> SX penalty
+        # ---- per-configuration SX pieces, mapped
+        q1 = ca.SX.sym("q", 9)
+        sph1, _, _, _ = fk(q1)
+        sph_fn = ca.Function("sph", [q1], [sph1])
+        self_terms = SelfCollisionTerms(robot, cfg)
+        Sk = ca.SX.sym("Sk", 3, S)
+        self_fn = ca.Function("self", [Sk, q1], [ca.sum1(self_terms(Sk, q1))])
+        d1 = ca.SX.sym("d", 1, S)  # the collision penalty Phi summed over one configuration's spheres
+        obst_fn = ca.Function("obst", [d1], [ca.sum2(C.collision_penalty(d1 - ca.DM(robot.spheres.radius).T))])
+        a, b, c = (ca.SX.sym(n, 3, S) for n in "abc")  # one step of Appendix A eq. smooth_reward
+        smooth_fn = ca.Function("smooth", [a, b, c], [C.sphere_second_difference_sum([a, b, c])])
+
+        # ---- MX composition: knots -> mapped FK -> ESDF -> penalties
         xm, pm = ca.MX.sym("x", xs.shape[0]), ca.MX.sym("p", p.shape[0])
-        P_m, Jr_m, g_m = sph_fn(xm, pm), rest_fn(xm, pm), g_fn(xm, pm)
-        esdf = self._esdf_cb = ESDFCallback("esdf", S * n_conf, self.holder)  # keep alive: CasADi holds a weak ref
-        J_m = Jr_m + pm[-2] * w.collision * obst_fn(esdf(P_m))
-        self.problem = {"x": xm, "p": pm, "f": J_m, "g": g_m}
+        Qm = conf_fn(xm, pm)
+        P_all = sph_fn.map(n_conf, "serial")(Qm)  # 3 x (S n_conf); knots first, then midpoints
+        P_knots = P_all[:, : S * Kn]
+        J_self = ca.sum2(self_fn.map(Kn - 1, "serial")(P_knots[:, S:], Qm[:, 1:Kn])) / ((Kn - 1) * self_terms.count)
+        J_obst = ca.sum2(obst_fn.map(n_conf, "serial")(esdf_fns[self.esdf_name](P_all))) / n_conf
+        J_ss = ca.sum2(smooth_fn.map(Kn - 2, "serial")(P_knots[:, : -2 * S], P_knots[:, S:-S], P_knots[:, 2 * S :])) / ((Kn - 2) * S)
+        gm, d_goal2_m = g_fn(xm, pm)
+        s_obst, s_smooth = pm[-2], pm[-1]
+        J = (
+            w.goal * d_goal2_m
+            + q_terms(xm, pm)
+            + s_obst * (w.collision * J_obst + w.self_collision * J_self)
+            + s_smooth * w.smooth_sphere * J_ss
+        )
+        return {"x": xm, "p": pm, "f": J, "g": gm}
 
     # ------------------------------------------------------------------ solving
     def _solver(self, max_iter: int, tol: float, acceptable_tol: float, acceptable_iter: int, max_cpu_time: float,
                 obj_change_tol: float):  # fmt: skip
-        key = (max_iter, tol, acceptable_tol, acceptable_iter, max_cpu_time, obj_change_tol)
-        if key not in self._solvers:
-            opts = {
-                "ipopt.print_level": int(self.cfg.ipopt_print_level),
-                "ipopt.sb": "yes",
-                "print_time": False,
-                # exact Hessians through the ESDF callback cost ~0.6 s per iteration; L-BFGS
-                # iterations cost ~10-20 ms
-                "ipopt.hessian_approximation": "limited-memory",
-                "ipopt.limited_memory_max_history": 10,
-                "ipopt.max_iter": int(max_iter),
-                "ipopt.tol": float(tol),
-                "ipopt.acceptable_tol": float(acceptable_tol),
-                "ipopt.acceptable_compl_inf_tol": 1e-3,
-                "ipopt.acceptable_iter": int(acceptable_iter),
-                # "Acceptable" = feasible to 0.1 % of every (normalized) limit while the cost has
-                # stopped moving for acceptable_iter iterations. The dual-infeasibility part of
-                # IPOPT's error is switched off for it: the ESDF's trilinear gradient is only
-                # piecewise smooth, so it never settles below ~1 (REMANI's L-BFGS likewise stops
-                # on relative cost change).
-                "ipopt.acceptable_obj_change_tol": float(obj_change_tol),
-                "ipopt.acceptable_constr_viol_tol": 1e-3,
-                "ipopt.acceptable_dual_inf_tol": 1e10,
-                "ipopt.max_cpu_time": float(max_cpu_time),
-                "ipopt.mu_strategy": "adaptive",
-                "ipopt.warm_start_init_point": "no",
-                "error_on_fail": False,
-            }
-            self._solvers[key] = ca.nlpsol("traj", "ipopt", self.problem, opts)
-        return self._solvers[key]
+        return self.problem.solver({
+            "ipopt.print_level": int(self.cfg.ipopt_print_level),
+            "ipopt.max_iter": int(max_iter),
+            "ipopt.tol": float(tol),
+            "ipopt.acceptable_tol": float(acceptable_tol),
+            "ipopt.acceptable_iter": int(acceptable_iter),
+            "ipopt.acceptable_obj_change_tol": float(obj_change_tol),
+            "ipopt.max_cpu_time": float(max_cpu_time),
+        })  # fmt: skip
 
     @staticmethod
     def base_controls(knots: np.ndarray) -> np.ndarray:
@@ -242,7 +243,7 @@ class TrajectoryNLP:
             solver = self._solver(it, 1e-2, 1e-1, 1, r.max_cpu_time, cfg.converged.obj_change_tol)
         else:
             raise ValueError(f"mode must be 'converged' or 'relaxed', got {mode!r}")
-        self.holder.esdf = esdf
+        self.problem.bind(esdf)
         p = self.param_vector(q0, goal_pts, duration_s, guess, weight_scale, weight_scale)
         x0 = self.guess_to_x(guess)
         t0 = time.perf_counter()

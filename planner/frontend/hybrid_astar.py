@@ -35,20 +35,17 @@ class FloorField:
 
     def lookup(self, xy: np.ndarray) -> np.ndarray:
         """Bilinear distance at points ``[..., 2]`` (outside the grid: 0, i.e. blocked)."""
-        g = (np.asarray(xy) - self.origin) / self.resolution
-        i0 = np.floor(g).astype(int)
-        f = g - i0
+        g = (np.asarray(xy, float) - self.origin) / self.resolution
+        i0 = np.floor(g).astype(np.intp)
         nx, ny = self.dist.shape
-        out = np.zeros(g.shape[:-1])
         inside = (i0[..., 0] >= 0) & (i0[..., 1] >= 0) & (i0[..., 0] < nx - 1) & (i0[..., 1] < ny - 1)
-        if np.any(inside):
-            a, b = i0[inside, 0], i0[inside, 1]
-            fx, fy = f[inside, 0], f[inside, 1]
-            D = self.dist
-            out[inside] = (
-                D[a, b] * (1 - fx) * (1 - fy) + D[a + 1, b] * fx * (1 - fy) + D[a, b + 1] * (1 - fx) * fy + D[a + 1, b + 1] * fx * fy
-            )
-        return out
+        a, b = np.clip(i0[..., 0], 0, nx - 2), np.clip(i0[..., 1], 0, ny - 2)
+        f = g - i0
+        fx, fy = f[..., 0], f[..., 1]
+        D = self.dist.ravel()
+        k = a * ny + b
+        v = (D[k] * (1 - fx) + D[k + ny] * fx) * (1 - fy) + (D[k + 1] * (1 - fx) + D[k + ny + 1] * fx) * fy
+        return np.where(inside, v, 0.0)
 
 
 @dataclass(frozen=True)
@@ -80,6 +77,19 @@ class Footprint:
         py = y[..., None] + s * self.offsets[:, 0] + c * self.offsets[:, 1]
         return (field.lookup(np.stack([px, py], -1)) - self.required).min(-1)
 
+    def free(self, field: FloorField, x, y, th) -> np.ndarray:
+        """``clearance(...) >= 0``, answered from the centre's distance where that decides it
+        (the distance field is 1-Lipschitz: a centre farther than the farthest sample's
+        reach is free); only undecided poses pay for the full sample test."""
+        x, y, th = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), np.asarray(th, float))
+        d = field.lookup(np.stack([x, y], -1))
+        reach = float(np.linalg.norm(self.offsets, axis=1).max())
+        out = d >= reach + self.required + field.resolution  # bilinear interpolation error margin
+        todo = ~out & (d > 0)
+        if todo.any():
+            out[todo] = self.clearance(field, x[todo], y[todo], th[todo]) >= 0
+        return out
+
 
 @dataclass
 class AStarResult:
@@ -90,25 +100,30 @@ class AStarResult:
 
 def _dijkstra_heuristic(field: FloorField, goal_xy, min_clear: float) -> np.ndarray:
     """8-connected grid distance (m) from every free cell to the goal's cell (inf if cut off)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
     free = field.dist >= min_clear
     nx, ny = free.shape
     gi = np.clip(np.round((np.asarray(goal_xy) - field.origin) / field.resolution).astype(int), 0, [nx - 1, ny - 1])
-    H = np.full(free.shape, np.inf)
-    H[gi[0], gi[1]] = 0.0
-    heap = [(0.0, int(gi[0]), int(gi[1]))]
-    steps = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0), (1, 1, 1.4142), (1, -1, 1.4142), (-1, 1, 1.4142), (-1, -1, 1.4142)]
-    while heap:
-        d, i, j = heapq.heappop(heap)
-        if d > H[i, j]:
-            continue
-        for di, dj, c in steps:
-            a, b = i + di, j + dj
-            if 0 <= a < nx and 0 <= b < ny and free[a, b]:
-                nd = d + c * field.resolution
-                if nd < H[a, b]:
-                    H[a, b] = nd
-                    heapq.heappush(heap, (nd, a, b))
-    return H
+    free_goal = free.copy()
+    free_goal[gi[0], gi[1]] = True  # the search starts at the goal cell even if it is tight
+    idx = np.arange(nx * ny).reshape(nx, ny)
+
+    def shift(d: int, n: int) -> tuple[slice, slice]:  # (cells, their neighbours at offset d)
+        return (slice(0, n - d), slice(d, n)) if d >= 0 else (slice(-d, n), slice(0, n + d))
+
+    rows, cols, w = [], [], []
+    for di, dj, c in ((1, 0, 1.0), (0, 1, 1.0), (1, 1, math.sqrt(2)), (1, -1, math.sqrt(2))):
+        (sa, da), (sb, db) = shift(di, nx), shift(dj, ny)
+        m = free_goal[sa, sb] & free_goal[da, db]
+        rows.append(idx[sa, sb][m])
+        cols.append(idx[da, db][m])
+        w.append(np.full(int(m.sum()), c * field.resolution))
+    r, c_, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+    G = coo_matrix((ww, (r, c_)), shape=(nx * ny, nx * ny)).tocsr()
+    H = dijkstra(G, directed=False, indices=int(idx[gi[0], gi[1]]))
+    return H.reshape(nx, ny)
 
 
 def hybrid_astar(
@@ -125,6 +140,7 @@ def hybrid_astar(
     turn_penalty: float = 0.05,
     max_expansions: int = 3000,
     heading_bins: int = 36,
+    heuristic_weight: float = 1.0,
 ) -> AStarResult:
     """Plan a forward/reverse arc path from ``start`` to ``goal`` (each [x, y, theta])."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
@@ -158,6 +174,8 @@ def hybrid_astar(
                 loc = np.stack([np.sin(k * s) / k, (1 - np.cos(k * s)) / k, k * s], -1)
             cost = step * (reverse_penalty if direction < 0 else 1.0) + turn_penalty * abs(k) * step
             prims.append((k, direction, loc, cost))
+    LX, LY, LT = (np.stack([pr[2][:, a] for pr in prims]) for a in range(3))  # [n_prims, n_sub]
+    costs = [pr[3] for pr in prims]
 
     def key(x, y, th):
         return (int(round(x / res / 2)), int(round(y / res / 2)), int(round((th % (2 * math.pi)) / (2 * math.pi) * heading_bins)) % heading_bins)
@@ -165,7 +183,7 @@ def hybrid_astar(
     start_key = key(*start)
     nodes = [(start, -1, 0.0)]
     best_g = {start_key: 0.0}
-    heap = [(h(start[0], start[1]), 0.0, 0)]
+    heap = [(heuristic_weight * h(start[0], start[1]), 0.0, 0)]
     expansions = 0
     while heap:
         f, g, idx = heapq.heappop(heap)
@@ -185,16 +203,16 @@ def hybrid_astar(
         if expansions > max_expansions:
             fallback = grid_path(field, H, start, goal)
             return AStarResult(fallback, expansions, "budget_grid_fallback" if fallback is not None else "budget")
+        # all primitives from this pose in one footprint query
         c, s_ = math.cos(pose[2]), math.sin(pose[2])
-        for k, direction, loc, cost in prims:
-            wx = pose[0] + c * loc[:, 0] - s_ * loc[:, 1]
-            wy = pose[1] + s_ * loc[:, 0] + c * loc[:, 1]
-            wt = pose[2] + loc[:, 2]
-            if footprint.clearance(field, wx, wy, wt).min() < 0:
-                continue
-            end = np.array([wx[-1], wy[-1], wt[-1]])
+        wx = pose[0] + c * LX - s_ * LY  # [n_prims, n_sub]
+        wy = pose[1] + s_ * LX + c * LY
+        wt = pose[2] + LT
+        free = footprint.free(field, wx, wy, wt).all(-1)
+        for p in np.nonzero(free)[0]:
+            end = np.array([wx[p, -1], wy[p, -1], wt[p, -1]])
             kk = key(*end)
-            ng = g + cost
+            ng = g + costs[p]
             if ng >= best_g.get(kk, math.inf):
                 continue
             hv = h(end[0], end[1])
@@ -202,7 +220,7 @@ def hybrid_astar(
                 continue
             best_g[kk] = ng
             nodes.append((end, idx, ng))
-            heapq.heappush(heap, (ng + hv, ng, len(nodes) - 1))
+            heapq.heappush(heap, (ng + heuristic_weight * hv, ng, len(nodes) - 1))
     return AStarResult(None, expansions, "no_path")
 
 

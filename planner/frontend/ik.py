@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from planner import costs as C
-from planner.backend.esdf_callback import ESDFCallback, ESDFHolder
+from planner.backend.problem import ESDFProblem
 from planner.backend.self_collision import SelfCollisionTerms
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
@@ -39,7 +39,25 @@ class IKResult:
 class WholeBodyIK:
     def __init__(self, robot: RobotModel, cfg) -> None:
         self.robot, self.cfg = robot, cfg
-        self.holder = ESDFHolder()
+        lbx = np.where(np.isfinite(robot.lower), robot.lower, -1e19)
+        ubx = np.where(np.isfinite(robot.upper), robot.upper, 1e19)
+        self.lbx, self.ubx = lbx, ubx
+        S = robot.spheres.count
+        self._esdf_name = f"esdf_{S}"
+        opts = {
+            "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
+            "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": 200,
+            "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
+            "ipopt.max_cpu_time": 10.0, "error_on_fail": False,  # safety net: max_iter binds
+        }  # fmt: skip
+        # exact Hessians where the ESDF is compiled: 9 variables, ~10 Newton steps instead of
+        # hundreds of L-BFGS ones
+        self.problem = ESDFProblem("ik", self._make_problem, {self._esdf_name: S}, opts, cfg.backend,
+                                   native_opts={"ipopt.hessian_approximation": "exact"})  # fmt: skip
+        self.solver = self.problem.solver({})
+
+    def _make_problem(self, esdf_fns: dict) -> dict:
+        robot, cfg = self.robot, self.cfg
         S, G = robot.spheres.count, len(robot.goal_points_local)
         fk = K.casadi_fk_function(robot)
         q = ca.SX.sym("q", 9)
@@ -51,23 +69,13 @@ class WholeBodyIK:
         d2 = ca.sumsqr(gp - goal) / G
         J_reg = ca.sumsqr(q[3:] - seed[3:]) / 6 + ca.sumsqr(q[:2] - seed[:2]) / 2
         p = ca.vertcat(ca.reshape(goal, -1, 1), seed)
-        self.sph_fn = ca.Function("ik_spheres", [q, p], [sph])
+        sph_fn = ca.Function("ik_spheres", [q, p], [sph])
         rest = ca.Function("ik_rest", [q, p], [1e4 * d2 + 50.0 * J_self + 1e-3 * J_reg])
         d_sym = ca.SX.sym("d", 1, S)
         obst = ca.Function("ik_obst", [d_sym], [ca.sum2(C.collision_penalty(d_sym - ca.DM(robot.spheres.radius).T)) / S])
         qm, pm = ca.MX.sym("q", 9), ca.MX.sym("p", p.shape[0])
-        self._cb = ESDFCallback("ik_esdf", S, self.holder)
-        f = rest(qm, pm) + 400.0 * obst(self._cb(self.sph_fn(qm, pm)))
-        lbx = np.where(np.isfinite(robot.lower), robot.lower, -1e19)
-        ubx = np.where(np.isfinite(robot.upper), robot.upper, 1e19)
-        self.lbx, self.ubx = lbx, ubx
-        opts = {
-            "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
-            "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": 200,
-            "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
-            "ipopt.max_cpu_time": 0.5, "error_on_fail": False,
-        }  # fmt: skip
-        self.solver = ca.nlpsol("ik", "ipopt", {"x": qm, "p": pm, "f": f}, opts)
+        f = rest(qm, pm) + 400.0 * obst(esdf_fns[self._esdf_name](sph_fn(qm, pm)))
+        return {"x": qm, "p": pm, "f": f}
 
     def base_poses_near(self, free_pose, target_xyz: np.ndarray, rng: np.random.Generator, n: int = 24, radius=(0.25, 0.6)) -> np.ndarray:
         """Free base poses ``[m, 3]`` facing ``target_xyz`` with the mount ``radius`` m from it."""
@@ -101,7 +109,7 @@ class WholeBodyIK:
     def solve(self, esdf, free_pose, target_goal_points, target_T, rng, start_xy=None, arm_seed=None, exact=None) -> IKResult:
         """``free_pose(x, y, theta) -> bool[...]``: whether the base footprint is free there;
         ``exact(q) -> bool``: exact collision-freedom (python-fcl), when given."""
-        self.holder.esdf = esdf
+        self.problem.bind(esdf)
         seeds = self.seeds(free_pose, target_T, start_xy, rng, self.cfg.ik_seeds)
         if len(seeds) == 0:
             return IKResult(None, "no_seed", math.inf, -math.inf, 0)

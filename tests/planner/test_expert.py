@@ -104,7 +104,7 @@ def test_a_crash_inside_a_solve_is_reported_not_raised(planner, proc_scene, solv
 
 def test_a_timeout_inside_a_solve_is_a_status(robot, proc_scene, solved):
     cfg = PlannerConfig()
-    cfg.converged.max_cpu_time = 0.02
+    cfg.converged.max_cpu_time = 1e-4
     p = ExpertPlanner(robot, cfg)
     task, _ = solved[0]
     plan = p.plan(proc_scene, task)

@@ -1,0 +1,281 @@
+"""Compiled back end: the ESDF lookup in C and the NLP's functions generated to C by CasADi.
+
+Why: interpreted, one IPOPT iteration costs ~20 ms, most of it CasADi's virtual machine and
+the Python ESDF callback (``esdf_callback.py``). Here the ESDF is a CasADi *external*
+function written in C (the same trilinear interpolation and clamping as ``ESDF.query``);
+the NLP built around it is code-generated with ``generate_dependencies`` and compiled with
+the system C compiler into one shared library, which IPOPT then calls directly.
+
+The ESDF grid is not an NLP parameter (a 10 x 10 x 2.2 m window is ~1.8 M values): the
+library keeps a pointer to the current grid, set from Python before each solve
+(:func:`set_grid`), so the NLP is still built once per robot and reused across scenes.
+
+Libraries are cached on disk under ``~/.cache/rlmm-datagen/native`` (``RLMM_CACHE_DIR``
+overrides the root), keyed by a hash of their C source and compiler flags, written
+atomically, so parallel workers compile at most once and never load a half-written file.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+CFLAGS = ("-O1", "-fPIC", "-shared", "-fno-math-errno")
+_LOADED: dict[str, ctypes.CDLL] = {}
+
+
+class NativeUnavailable(RuntimeError):
+    """No C compiler, or compiling failed: callers fall back to the interpreted back end."""
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("RLMM_CACHE_DIR")
+    base = Path(root) if root else Path.home() / ".cache" / "rlmm-datagen"
+    return base / "native"
+
+
+def compiler() -> str | None:
+    for cc in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cc and shutil.which(cc):
+            return cc
+    return None
+
+
+# ----------------------------------------------------------------------------- ESDF in C
+_ESDF_CORE = r"""
+#include <math.h>
+#include <stddef.h>
+typedef long long int casadi_int;
+typedef double casadi_real;
+#define EXPORT __attribute__((visibility("default")))
+
+/* the current grid: node (i, j, k) at origin + res * (i, j, k), values C-ordered [nx, ny, nz] */
+static const double* rlmm_vals = NULL;
+static casadi_int rlmm_n[3] = {0, 0, 0};
+static double rlmm_o[3] = {0, 0, 0};
+static double rlmm_res = 1.0;
+
+EXPORT void rlmm_esdf_set(const double* vals, casadi_int nx, casadi_int ny, casadi_int nz,
+                          double ox, double oy, double oz, double res) {
+  rlmm_vals = vals; rlmm_n[0] = nx; rlmm_n[1] = ny; rlmm_n[2] = nz;
+  rlmm_o[0] = ox; rlmm_o[1] = oy; rlmm_o[2] = oz; rlmm_res = res;
+}
+
+/* trilinear distance at p[3] (clamped onto the grid box, like ESDF.query); gradient g[3]
+   (NULL to skip) is the exact gradient of the trilinear field, zero along a clamped axis */
+static double rlmm_esdf_eval(const double* p, double* g) {
+  casadi_int i0[3]; double f[3]; int outside[3];
+  for (int a = 0; a < 3; ++a) {
+    double u = (p[a] - rlmm_o[a]) / rlmm_res, hi = (double)(rlmm_n[a] - 1);
+    outside[a] = (u < 0.0) || (u > hi);
+    if (u < 0.0) u = 0.0;
+    if (u > hi) u = hi;
+    casadi_int i = (casadi_int)floor(u);
+    if (i > rlmm_n[a] - 2) i = rlmm_n[a] - 2;
+    i0[a] = i; f[a] = u - (double)i;
+  }
+  const casadi_int ny = rlmm_n[1], nz = rlmm_n[2];
+  const double* c = rlmm_vals + (i0[0] * ny + i0[1]) * nz + i0[2];
+  const casadi_int sx = ny * nz, sy = nz;
+  double c000 = c[0], c001 = c[1], c010 = c[sy], c011 = c[sy + 1];
+  double c100 = c[sx], c101 = c[sx + 1], c110 = c[sx + sy], c111 = c[sx + sy + 1];
+  double fx = f[0], fy = f[1], fz = f[2];
+  double c00 = c000 * (1 - fx) + c100 * fx, c01 = c001 * (1 - fx) + c101 * fx;
+  double c10 = c010 * (1 - fx) + c110 * fx, c11 = c011 * (1 - fx) + c111 * fx;
+  double c0 = c00 * (1 - fy) + c10 * fy, c1 = c01 * (1 - fy) + c11 * fy;
+  if (g) {
+    double dx00 = c100 - c000, dx01 = c101 - c001, dx10 = c110 - c010, dx11 = c111 - c011;
+    double dx0 = dx00 * (1 - fy) + dx10 * fy, dx1 = dx01 * (1 - fy) + dx11 * fy;
+    g[0] = outside[0] ? 0.0 : (dx0 * (1 - fz) + dx1 * fz) / rlmm_res;
+    double dy0 = c10 - c00, dy1 = c11 - c01;
+    g[1] = outside[1] ? 0.0 : (dy0 * (1 - fz) + dy1 * fz) / rlmm_res;
+    g[2] = outside[2] ? 0.0 : (c1 - c0) / rlmm_res;
+  }
+  return c0 * (1 - fz) + c1 * fz;
+}
+
+/* Hessian of the trilinear field at p[3] into h[9] (column-major 3 x 3): the diagonal is
+   zero inside a cell; mixed terms are zero along a clamped axis */
+static void rlmm_esdf_hess(const double* p, double* h) {
+  casadi_int i0[3]; double f[3]; int outside[3];
+  for (int a = 0; a < 3; ++a) {
+    double u = (p[a] - rlmm_o[a]) / rlmm_res, hi = (double)(rlmm_n[a] - 1);
+    outside[a] = (u < 0.0) || (u > hi);
+    if (u < 0.0) u = 0.0;
+    if (u > hi) u = hi;
+    casadi_int i = (casadi_int)floor(u);
+    if (i > rlmm_n[a] - 2) i = rlmm_n[a] - 2;
+    i0[a] = i; f[a] = u - (double)i;
+  }
+  const casadi_int ny = rlmm_n[1], nz = rlmm_n[2], sx = ny * nz, sy = nz;
+  const double* c = rlmm_vals + (i0[0] * ny + i0[1]) * nz + i0[2];
+  double c000 = c[0], c001 = c[1], c010 = c[sy], c011 = c[sy + 1];
+  double c100 = c[sx], c101 = c[sx + 1], c110 = c[sx + sy], c111 = c[sx + sy + 1];
+  double r2 = rlmm_res * rlmm_res;
+  double hxy = ((c000 - c100 - c010 + c110) * (1 - f[2]) + (c001 - c101 - c011 + c111) * f[2]) / r2;
+  double hxz = ((c000 - c100 - c001 + c101) * (1 - f[1]) + (c010 - c110 - c011 + c111) * f[1]) / r2;
+  double hyz = ((c000 - c010 - c001 + c011) * (1 - f[0]) + (c100 - c110 - c101 + c111) * f[0]) / r2;
+  if (outside[0] || outside[1]) hxy = 0.0;
+  if (outside[0] || outside[2]) hxz = 0.0;
+  if (outside[1] || outside[2]) hyz = 0.0;
+  h[0] = 0.0; h[1] = hxy; h[2] = hxz; h[3] = hxy; h[4] = 0.0; h[5] = hyz; h[6] = hxz; h[7] = hyz; h[8] = 0.0;
+}
+"""
+
+_ESDF_FUNC = r"""
+/* ---- {name}: P[3 x {n}] -> d[1 x {n}], and jac_{name}: (P, d) -> dd/dP [{n} x {n3}] */
+static const casadi_int {name}_sp_P[3] = {{3, {n}, 1}};
+static const casadi_int {name}_sp_d[3] = {{1, {n}, 1}};
+static casadi_int {name}_sp_J[2 + {n3} + 1 + {n3}];
+static int {name}_sp_J_ready = 0;
+static void {name}_make_sp(void) {{
+  casadi_int* s = {name}_sp_J; s[0] = {n}; s[1] = {n3};
+  for (casadi_int c = 0; c <= {n3}; ++c) s[2 + c] = c;
+  for (casadi_int c = 0; c < {n3}; ++c) s[2 + {n3} + 1 + c] = c / 3;
+  {name}_sp_J_ready = 1;
+}}
+EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  if (!rlmm_vals) return 1;
+  const double* P = arg[0]; double* d = res[0];
+  if (!d) return 0;
+  for (casadi_int i = 0; i < {n}; ++i) d[i] = rlmm_esdf_eval(P + 3 * i, NULL);
+  return 0;
+}}
+EXPORT casadi_int {name}_n_in(void) {{ return 1; }}
+EXPORT casadi_int {name}_n_out(void) {{ return 1; }}
+EXPORT const char* {name}_name_in(casadi_int i) {{ return i == 0 ? "P" : 0; }}
+EXPORT const char* {name}_name_out(casadi_int i) {{ return i == 0 ? "d" : 0; }}
+EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{ return i == 0 ? {name}_sp_P : 0; }}
+EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{ return i == 0 ? {name}_sp_d : 0; }}
+EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  if (sz_arg) *sz_arg = 1; if (sz_res) *sz_res = 1; if (sz_iw) *sz_iw = 0; if (sz_w) *sz_w = 0;
+  return 0;
+}}
+EXPORT int jac_{name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  if (!rlmm_vals) return 1;
+  const double* P = arg[0]; double* J = res[0];
+  if (!J) return 0;
+  for (casadi_int i = 0; i < {n}; ++i) rlmm_esdf_eval(P + 3 * i, J + 3 * i);
+  return 0;
+}}
+EXPORT casadi_int jac_{name}_n_in(void) {{ return 2; }}
+EXPORT casadi_int jac_{name}_n_out(void) {{ return 1; }}
+EXPORT const char* jac_{name}_name_in(casadi_int i) {{ return i == 0 ? "P" : (i == 1 ? "out_d" : 0); }}
+EXPORT const char* jac_{name}_name_out(casadi_int i) {{ return i == 0 ? "jac_d_P" : 0; }}
+EXPORT const casadi_int* jac_{name}_sparsity_in(casadi_int i) {{ return i == 0 ? {name}_sp_P : (i == 1 ? {name}_sp_d : 0); }}
+EXPORT const casadi_int* jac_{name}_sparsity_out(casadi_int i) {{
+  if (!{name}_sp_J_ready) {name}_make_sp();
+  return i == 0 ? {name}_sp_J : 0;
+}}
+EXPORT int jac_{name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  if (sz_arg) *sz_arg = 2; if (sz_res) *sz_res = 1; if (sz_iw) *sz_iw = 0; if (sz_w) *sz_w = 0;
+  return 0;
+}}
+/* jac_jac_{name}: (P, d, J) -> (dvec(J)/dP [{n} * {n3} x {n3}], dvec(J)/dd [zero]); the entry
+   J[i, 3i+a] sits at row i + {n} (3i + a) of vec(J) */
+static casadi_int* {name}_sp_H = NULL;
+static casadi_int* {name}_sp_Z = NULL;
+static void {name}_make_sp_H(void) {{
+  static casadi_int H[2 + {n3} + 1 + 3 * {n3}];
+  static casadi_int Z[2 + {n} + 1];
+  H[0] = (casadi_int){n} * {n3}; H[1] = {n3};
+  for (casadi_int c = 0; c <= {n3}; ++c) H[2 + c] = 3 * c;
+  for (casadi_int c = 0; c < {n3}; ++c)
+    for (int a = 0; a < 3; ++a) H[2 + {n3} + 1 + 3 * c + a] = c / 3 + (casadi_int){n} * (3 * (c / 3) + a);
+  Z[0] = (casadi_int){n} * {n3}; Z[1] = {n};
+  for (casadi_int c = 0; c <= {n}; ++c) Z[2 + c] = 0;
+  {name}_sp_H = H; {name}_sp_Z = Z;
+}}
+EXPORT int jac_jac_{name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+  if (!rlmm_vals) return 1;
+  const double* P = arg[0]; double* H = res[0];
+  if (!H) return 0;
+  for (casadi_int i = 0; i < {n}; ++i) rlmm_esdf_hess(P + 3 * i, H + 9 * i);
+  return 0;
+}}
+EXPORT casadi_int jac_jac_{name}_n_in(void) {{ return 3; }}
+EXPORT casadi_int jac_jac_{name}_n_out(void) {{ return 2; }}
+EXPORT const casadi_int* jac_jac_{name}_sparsity_in(casadi_int i) {{
+  if (!{name}_sp_J_ready) {name}_make_sp();
+  return i == 0 ? {name}_sp_P : (i == 1 ? {name}_sp_d : (i == 2 ? {name}_sp_J : 0));
+}}
+EXPORT const casadi_int* jac_jac_{name}_sparsity_out(casadi_int i) {{
+  if (!{name}_sp_H) {name}_make_sp_H();
+  return i == 0 ? {name}_sp_H : (i == 1 ? {name}_sp_Z : 0);
+}}
+EXPORT int jac_jac_{name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  if (sz_arg) *sz_arg = 3; if (sz_res) *sz_res = 2; if (sz_iw) *sz_iw = 0; if (sz_w) *sz_w = 0;
+  return 0;
+}}
+"""
+
+
+def esdf_source(sizes: dict[str, int]) -> str:
+    """C source of ESDF externals: ``{name: number of query points}``."""
+    return _ESDF_CORE + "".join(_ESDF_FUNC.format(name=k, n=int(n), n3=3 * int(n)) for k, n in sorted(sizes.items()))
+
+
+# ----------------------------------------------------------------------------- compiling
+def compile_library(sources: list[str | Path], tag: str) -> Path:
+    """Compile C sources (text or paths) into a cached shared library; returns its path."""
+    cc = compiler()
+    if cc is None:
+        raise NativeUnavailable("no C compiler (cc, gcc or clang) on PATH")
+    texts = [Path(s).read_text() if isinstance(s, Path) else s for s in sources]
+    h = hashlib.sha1()
+    for t in (*texts, *CFLAGS):
+        h.update(t.encode())
+    out = cache_dir() / f"{tag}_{h.hexdigest()[:16]}.so"
+    if out.exists():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # parallel workers: one compiles, the others wait for it
+        if not out.exists():
+            _compile(cc, texts, out, tag)
+    return out
+
+
+def _compile(cc: str, texts: list[str], out: Path, tag: str) -> None:
+    with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+        paths = []
+        for i, t in enumerate(texts):
+            p = Path(tmp) / f"src{i}.c"
+            p.write_text(t)
+            paths.append(str(p))
+        lib = Path(tmp) / "lib.so"
+        proc = subprocess.run([cc, *CFLAGS, *paths, "-o", str(lib), "-lm"], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise NativeUnavailable(f"{cc} failed on {tag}: {proc.stderr.strip()[-800:]}")
+        os.replace(lib, out)  # atomic: a reader never sees a half-written library
+
+
+def load(path: Path) -> ctypes.CDLL:
+    """The library's handle (``dlopen`` of one path is one instance per process, so the grid
+    set here is the grid CasADi's externals from the same file read)."""
+    key = str(path)
+    if key not in _LOADED:
+        lib = ctypes.CDLL(key)
+        lib.rlmm_esdf_set.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong, ctypes.c_longlong,
+                                      ctypes.c_double, ctypes.c_double, ctypes.c_double, ctypes.c_double]  # fmt: skip
+        lib.rlmm_esdf_set.restype = None
+        _LOADED[key] = lib
+    return _LOADED[key]
+
+
+def set_grid(lib: ctypes.CDLL, esdf) -> None:
+    """Point the library's ESDF lookups at ``esdf`` (the caller keeps ``esdf`` alive)."""
+    v = esdf.values
+    if not (v.flags["C_CONTIGUOUS"] and v.dtype == np.float64):
+        raise ValueError("ESDF values must be C-contiguous float64")
+    nx, ny, nz = esdf.shape
+    o = esdf.origin
+    lib.rlmm_esdf_set(v.ctypes.data, nx, ny, nz, float(o[0]), float(o[1]), float(o[2]), float(esdf.resolution))

@@ -1,0 +1,97 @@
+"""An IPOPT problem that reads the scene's ESDF, interpreted or compiled, built once per robot.
+
+Both the trajectory NLP and the whole-body IK are written as ``make_problem(esdf_fns)``: a
+function that, given one CasADi ESDF function per query size, returns the MX problem
+``{"x", "p", "f", "g"}``. This class picks how those ESDF functions are realized:
+
+* ``native`` : C externals (``native.py``); the whole problem is then code-generated with
+  ``generate_dependencies`` and compiled into one cached shared library, which IPOPT calls
+  (no Python in the iteration loop);
+* ``python`` : the numpy trilinear callback (``esdf_callback.py``) in CasADi's virtual
+  machine: slower, but needs no C compiler;
+* ``auto``   : ``native`` when a C compiler works, else ``python``.
+
+Both read the same grid with the same formula as ``ESDF.query`` (they agree to 1e-14).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from pathlib import Path
+from typing import Callable
+
+import casadi as ca
+
+from planner.errors import PlannerUserError
+
+from . import native
+from .esdf_callback import ESDFCallback, ESDFHolder
+
+log = logging.getLogger(__name__)
+BACKENDS = ("auto", "native", "python")
+
+
+class ESDFProblem:
+    def __init__(self, tag: str, make_problem: Callable[[dict[str, ca.Function]], dict], sizes: dict[str, int],
+                 base_opts: dict, backend: str = "auto", native_opts: dict | None = None) -> None:  # fmt: skip
+        """``native_opts`` override ``base_opts`` on the compiled back end only (e.g. exact
+        Hessians, which the C ESDF provides and the Python callback does not)."""
+        if backend not in BACKENDS:
+            raise PlannerUserError(f"planner.backend must be one of {BACKENDS}, got {backend!r}")
+        self.tag, self.base_opts = tag, dict(base_opts)
+        self._solvers: dict[tuple, ca.Function] = {}
+        self._esdf = None  # keeps the bound grid alive while the C code points at it
+        self.lib_path: Path | None = None
+        if backend in ("auto", "native"):
+            try:
+                self.base_opts.update(native_opts or {})
+                self._build_native(make_problem, sizes)
+                self.backend = "native"
+                return
+            except native.NativeUnavailable as e:
+                self.base_opts = dict(base_opts)
+                if backend == "native":
+                    raise PlannerUserError(f"planner.backend = 'native' but {e}") from e
+                log.warning("compiled planner back end unavailable (%s); using the interpreted one", e)
+        self.holder = ESDFHolder()
+        self._callbacks = {k: ESDFCallback(k, n, self.holder) for k, n in sizes.items()}  # CasADi holds weak refs
+        self.problem = make_problem(self._callbacks)
+        self.backend = "python"
+
+    def _build_native(self, make_problem, sizes: dict[str, int]) -> None:
+        esdf_c = native.esdf_source(sizes)
+        esdf_lib = native.compile_library([esdf_c], "esdf")
+        fns = {k: ca.external(k, str(esdf_lib)) for k in sizes}
+        self.problem = make_problem(fns)
+        proto = ca.nlpsol(self.tag, "ipopt", self.problem, {**self.base_opts, "ipopt.print_level": 0, "print_time": False})
+        with tempfile.TemporaryDirectory() as tmp:
+            cwd = os.getcwd()
+            os.chdir(tmp)  # generate_dependencies writes into the working directory
+            try:
+                proto.generate_dependencies(f"{self.tag}.c")
+                src = Path(tmp, f"{self.tag}.c").read_text()
+            finally:
+                os.chdir(cwd)
+        self.lib_path = native.compile_library([src, esdf_c], self.tag)
+        self._lib = native.load(self.lib_path)
+
+    def solver(self, opts: dict) -> ca.Function:
+        """The IPOPT instance for these options (cached: instances are reused across solves)."""
+        full = {**self.base_opts, **opts}
+        key = tuple(sorted((k, repr(v)) for k, v in full.items()))
+        if key not in self._solvers:
+            src = str(self.lib_path) if self.backend == "native" else self.problem
+            self._solvers[key] = ca.nlpsol(self.tag, "ipopt", src, full)
+        return self._solvers[key]
+
+    def bind(self, esdf) -> None:
+        """Make every later evaluation read ``esdf``."""
+        if esdf is None:
+            raise RuntimeError("no ESDF set on the planner (call set_scene first)")
+        self._esdf = esdf
+        if self.backend == "native":
+            native.set_grid(self._lib, esdf)
+        else:
+            self.holder.esdf = esdf
