@@ -1,8 +1,12 @@
 """The back end: one whole-body trajectory NLP per robot, solved by IPOPT (REMANI-style).
 
-Decision variables are, per segment, the base's signed arc length ``s_i`` and heading change
-``dtheta_i`` (the base pose is their exact unicycle integral, so lateral slip is zero by
-construction and curvature is ``|dtheta_i| / |s_i|``), and the arm joints at knots 1..K-1.
+Decision variables are the whole-body knots 1..K-1 (base x, y, heading unwrapped, and the
+arm joints). Every base segment is constrained to be a unicycle arc: its chord lies along the
+mean heading (zero lateral slip, an equality), so its signed arc length is
+``s_i = forward_i / sinc(dtheta_i / 2)`` and its curvature ``|dtheta_i| / |s_i|``. (An
+earlier version optimized the arcs themselves, s_i and dtheta_i: slip-free by construction,
+but every knot then depended on all earlier arcs, which conditioned L-BFGS badly: 408
+median iterations and 70 % converged on the benchmark tasks, against 232 and 92 % here.)
 ``q_0`` is the start, a parameter, so the first waypoint equals the current configuration
 exactly. Parameters carry the task
 (start, target goal-sphere positions, duration, front-end guess, weight scales); the scene
@@ -14,13 +18,13 @@ scene and task.
 Terms (each from ``planner.costs``, the definitions the rewards use):
 - goal: ``d_goal^2`` of the gripper goal spheres at the last knot (cost) and
   ``d_goal <= goal_tolerance`` (constraint);
-- obstacles: mean Phi(ESDF(p) - r) over every sphere at every knot and every midpoint;
+- obstacles: Phi(ESDF(p) - r) summed over the spheres, averaged over the knots and midpoints;
 - self-collision: arm spheres against the base box (exact box distance) and arm-arm sphere
   pairs of links two or more apart;
 - smoothness: squared second differences of sphere positions and of the configuration;
-- nonholonomic base: exact unicycle arcs (the Appendix A slip term is identically zero on
-  them, so it is not evaluated) with ``dtheta^2 <= kappa_max^2 s^2``, and the Appendix A
-  softplus curvature penalty on the knots as a cost;
+- nonholonomic base: unicycle arcs (lateral offset of each chord = 0, so the Appendix A
+  slip term vanishes) with ``dtheta^2 <= kappa_max^2 s^2``, and the Appendix A softplus
+  curvature penalty on the knots as a cost;
 - limits: joint position bounds; per-step linear, angular and joint velocity limits.
 """
 
@@ -41,13 +45,16 @@ from .problem import ESDFProblem
 from .self_collision import SelfCollisionTerms
 
 
+#: the no-slip equality is on the lateral offset of each segment's chord in units of this
+#: (a normalized violation of 1e-3 is 10 micrometres)
+LATERAL_SCALE_M = 0.01
+
 #: IPOPT options every trajectory solve shares (termination options are per mode)
 _BASE_OPTS = {
     "ipopt.sb": "yes",
     "print_time": False,
-    # L-BFGS: the exact Lagrangian Hessian of this problem generates ~150 MB of C (every
-    # knot's spheres depend on all earlier base arcs), and interpreted it costs ~0.6 s per
-    # iteration; the IK, with 9 variables, does use exact Hessians
+    # L-BFGS: CasADi generates ~90 MB of C for this problem's exact Lagrangian Hessian (and
+    # interpreted it costs ~0.6 s per iteration); the 9-variable IK does use exact Hessians
     "ipopt.hessian_approximation": "limited-memory",
     "ipopt.limited_memory_max_history": 10,
     # "Acceptable" = feasible to 0.1 % of every (normalized) limit while the cost has
@@ -95,10 +102,10 @@ class TrajectoryNLP:
     # ------------------------------------------------------------------ symbolic problem
     def _bounds(self) -> None:
         robot, n1 = self.robot, self.cfg.knots - 1
-        self.lbg = np.concatenate([np.full(n1, -np.inf), np.full(n1, -1.0), np.full(n1, -1.0), np.full(6 * n1, -1.0), [0.0]])
-        self.ubg = np.concatenate([np.full(n1, 1e-8), np.full(n1, 1.0), np.full(n1, 1.0), np.full(6 * n1, 1.0), [1.0]])
-        self.lbx = np.concatenate([np.full(2 * n1, -1e19), np.tile(robot.arm_lower, n1)])
-        self.ubx = np.concatenate([np.full(2 * n1, 1e19), np.tile(robot.arm_upper, n1)])
+        self.lbg = np.concatenate([np.zeros(n1), np.full(n1, -np.inf), np.full(n1, -1.0), np.full(n1, -1.0), np.full(6 * n1, -1.0), [0.0]])
+        self.ubg = np.concatenate([np.zeros(n1), np.full(n1, 1e-8), np.full(n1, 1.0), np.full(n1, 1.0), np.full(6 * n1, 1.0), [1.0]])
+        self.lbx = np.concatenate([np.full(3 * n1, -1e19), np.tile(robot.arm_lower, n1)])
+        self.ubx = np.concatenate([np.full(3 * n1, 1e19), np.tile(robot.arm_upper, n1)])
 
     def _make_problem(self, esdf_fns: dict) -> dict:
         """The MX problem. Per-configuration pieces (FK, self-collision) are small SX functions
@@ -109,7 +116,7 @@ class TrajectoryNLP:
         fk = K.casadi_fk_function(robot)
 
         # ---- SX: decision variables and parameters -> knots
-        U = ca.SX.sym("U", 2, Kn - 1)  # per segment: signed arc length s_i (m), heading change (rad)
+        B = ca.SX.sym("B", 3, Kn - 1)  # base knots 1..K-1: x, y, theta (unwrapped)
         A = ca.SX.sym("A", 6, Kn - 1)  # arm joints at knots 1..K-1
         q0 = ca.SX.sym("q0", 9)
         goal = ca.SX.sym("goal", 3, G)
@@ -117,19 +124,20 @@ class TrajectoryNLP:
         guess = ca.SX.sym("guess", 9, Kn - 1)
         scale_obst = ca.SX.sym("scale_obst")  # relaxed mode scales obstacle/smoothness weights
         scale_smooth = ca.SX.sym("scale_smooth")
-        base = [q0[0:3]]
-        for i in range(Kn - 1):
-            x, y, th = base[-1][0], base[-1][1], base[-1][2]
-            s_i, dth_i = U[0, i], U[1, i]
-            half = dth_i / 2
-            sinc = ca.if_else(ca.fabs(half) < 1e-6, 1 - half * half / 6, ca.sin(half) / half)
-            chord = s_i * sinc  # exact chord of an arc of length s_i turning by dth_i
-            base.append(ca.vertcat(x + chord * ca.cos(th + half), y + chord * ca.sin(th + half), th + dth_i))
-        X = ca.vertcat(ca.horzcat(*base[1:]), A)  # 9 x (K-1)
+        X = ca.vertcat(B, A)  # 9 x (K-1)
         Q = ca.horzcat(q0, X)  # 9 x K
+        # each segment must be a unicycle arc: its chord along the mean heading (no lateral
+        # slip); then its signed arc length is s = forward / sinc(dtheta / 2)
+        dxs, dys, dths = Q[0, 1:] - Q[0, :-1], Q[1, 1:] - Q[1, :-1], Q[2, 1:] - Q[2, :-1]
+        thm = 0.5 * (Q[2, 1:] + Q[2, :-1])
+        lat = dxs * ca.sin(thm) - dys * ca.cos(thm)
+        fwd = dxs * ca.cos(thm) + dys * ca.sin(thm)
+        half = dths / 2
+        sinc = ca.if_else(ca.fabs(half) < 1e-6, 1 - half * half / 6, ca.sin(half) / half)
+        U = ca.vertcat(fwd / sinc, dths)  # per segment: signed arc length (m), heading change (rad)
         Qall = ca.horzcat(Q, 0.5 * (Q[:, :-1] + Q[:, 1:])) if cfg.midpoint_checks else Q
 
-        xs = ca.vertcat(ca.reshape(U, -1, 1), ca.reshape(A, -1, 1))
+        xs = ca.vertcat(ca.reshape(B, -1, 1), ca.reshape(A, -1, 1))
         p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), scale_obst, scale_smooth)
         self.knots_fn = ca.Function("knots", [xs, p], [Q], ["x", "p"], ["Q"])
         conf_fn = ca.Function("configs", [xs, p], [Qall])
@@ -145,11 +153,12 @@ class TrajectoryNLP:
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit
         v, om, oma = robot.max_linear_velocity, robot.max_angular_velocity, float(robot.velocity_limit[3])
-        curv_g = U[1, :] ** 2 - (robot.kappa_max**2) * U[0, :] ** 2  # <= 0: |dtheta| <= kappa_max |s|
+        # <= 0: |dtheta| <= kappa_max |s| (s = chord / sinc), without a square root
+        curv_g = (dths * sinc) ** 2 - (robot.kappa_max**2) * (dxs**2 + dys**2)
         dq = (Q[3:, 1:] - Q[3:, :-1]) / (dt * oma)
         _, g_last, _, _ = fk(Q[:, -1])
         d_goal2 = ca.sumsqr(g_last - goal) / G  # goal: d_goal^2 at the last knot (Appendix A)
-        g = ca.vertcat(curv_g.T, (U[0, :] / (dt * v)).T, (U[1, :] / (dt * om)).T, ca.reshape(dq, -1, 1),
+        g = ca.vertcat((lat / LATERAL_SCALE_M).T, curv_g.T, (U[0, :] / (dt * v)).T, (U[1, :] / (dt * om)).T, ca.reshape(dq, -1, 1),
                        d_goal2 / cfg.goal_tolerance_m**2)  # fmt: skip
         g_fn = ca.Function("g", [xs, p], [g, d_goal2])
 
@@ -211,8 +220,7 @@ class TrajectoryNLP:
         return np.stack([s, dth], axis=1)  # [K-1, 2]
 
     def guess_to_x(self, guess: np.ndarray) -> np.ndarray:
-        u = self.base_controls(guess[:, :3])
-        return np.concatenate([u.reshape(-1), guess[1:, 3:].reshape(-1)])
+        return np.concatenate([guess[1:, :3].reshape(-1), guess[1:, 3:].reshape(-1)])
 
     def param_vector(self, q0, goal_pts, duration_s: float, guess: np.ndarray, scale_obst=1.0, scale_smooth=1.0) -> np.ndarray:
         dt = duration_s / (self.cfg.knots - 1)
