@@ -18,11 +18,12 @@ class Weights:
     goal: float = 2000.0  # on d_goal^2 (m^2); the goal is also a hard constraint when converged
     collision: float = 400.0  # on the mean collision penalty Phi (m) over spheres and checks
     self_collision: float = 200.0
-    smooth_sphere: float = 50.0  # on the mean squared second difference of sphere positions (m^2)
+    smooth_sphere: float = 500.0  # on the mean squared second difference of sphere positions (m^2)
     smooth_joint: float = 2.0  # on the mean squared second difference of the configuration
     curvature: float = 10.0  # on the mean softplus curvature penalty
     regularize: float = 1e-3  # pulls toward the front-end guess, keeps the problem well posed
     path_length: float = 0.1  # on the mean squared base arc length per segment (m^2)
+    uniform_speed: float = 500.0  # on the variance of the per-segment base arc length (m^2)
 
 
 @dataclass

@@ -149,7 +149,10 @@ class TrajectoryNLP:
         J_curv = ca.sum2(C.curvature_penalty(C.curvature(dx, dy, dth), robot.kappa_max)) / (Kn - 1)
         J_reg = ca.sumsqr(X - guess) / ((Kn - 1) * 9)
         J_len = ca.sumsqr(U[0, :]) / (Kn - 1)  # mild preference for short base motion
-        J_q = scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len
+        # equal arc length per segment: chunks are resampled uniformly in base arc length
+        # (Appendix C), so an arm that moves while the base stands would jump in the chunk
+        J_unif = ca.sumsqr(U[0, :] - ca.sum2(U[0, :]) / (Kn - 1)) / (Kn - 1)
+        J_q = scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len + w.uniform_speed * J_unif
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit
         v, om, oma = robot.max_linear_velocity, robot.max_angular_velocity, float(robot.velocity_limit[3])
