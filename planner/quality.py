@@ -31,9 +31,11 @@ KAPPA_TOL = 0.05  # curvature above kappa_max + this (1/m) violates the turning 
 MIN_SEGMENT_M = 1e-3  # slip and curvature are judged on segments that actually move
 JOINT_TOL_RAD = 1e-6
 #: "non_smooth" defect: max per-step squared second difference of any collision sphere
-#: above this (m^2). 1e-3 m^2 is a 3 cm kink between consecutive chunk waypoints, ~3x the
-#: largest seen on converged plans (see docs/DECISIONS.md).
-NON_SMOOTH_MAX_DD2 = 1e-3
+#: above this (m^2): a 10 cm kink between consecutive 50-waypoint chunk steps. Measured on
+#: chunks of 20 benchmark plans (docs/DECISIONS.md): smooth ones reach 1-6 cm (the gripper
+#: of an unfolding arm curves at ~0.4 m radius while moving ~0.15 m per step), kinked
+#: ones 19-26 cm.
+NON_SMOOTH_MAX_DD2 = 1e-2
 DENSE_STEP_M = 0.015  # no robot point moves more than this between exact collision checks
 
 DEFECTS = ("goal", "collision", "self_collision", "clearance", "non_smooth", "curvature", "slip", "joint_limit")
