@@ -69,10 +69,10 @@ EXPORT void rlmm_esdf_set(const double* vals, casadi_int nx, casadi_int ny, casa
   rlmm_o[0] = ox; rlmm_o[1] = oy; rlmm_o[2] = oz; rlmm_res = res;
 }
 
-/* trilinear distance at p[3] (clamped onto the grid box, like ESDF.query); gradient g[3]
-   (NULL to skip) is the exact gradient of the trilinear field, zero along a clamped axis */
-static double rlmm_esdf_eval(const double* p, double* g) {
-  casadi_int i0[3]; double f[3]; int outside[3];
+/* the cell of p[3] (clamped onto the grid box, like ESDF.query): pointer to its corner
+   (0, 0, 0) value, fractions f[3] in the cell, and which axes were clamped */
+static const double* rlmm_cell(const double* p, double* f, int* outside) {
+  casadi_int i0[3];
   for (int a = 0; a < 3; ++a) {
     double u = (p[a] - rlmm_o[a]) / rlmm_res, hi = (double)(rlmm_n[a] - 1);
     outside[a] = (u < 0.0) || (u > hi);
@@ -82,9 +82,15 @@ static double rlmm_esdf_eval(const double* p, double* g) {
     if (i > rlmm_n[a] - 2) i = rlmm_n[a] - 2;
     i0[a] = i; f[a] = u - (double)i;
   }
-  const casadi_int ny = rlmm_n[1], nz = rlmm_n[2];
-  const double* c = rlmm_vals + (i0[0] * ny + i0[1]) * nz + i0[2];
-  const casadi_int sx = ny * nz, sy = nz;
+  return rlmm_vals + (i0[0] * rlmm_n[1] + i0[1]) * rlmm_n[2] + i0[2];
+}
+
+/* trilinear distance at p[3] (clamped onto the grid box, like ESDF.query); gradient g[3]
+   (NULL to skip) is the exact gradient of the trilinear field, zero along a clamped axis */
+static double rlmm_esdf_eval(const double* p, double* g) {
+  double f[3]; int outside[3];
+  const double* c = rlmm_cell(p, f, outside);
+  const casadi_int sx = rlmm_n[1] * rlmm_n[2], sy = rlmm_n[2];
   double c000 = c[0], c001 = c[1], c010 = c[sy], c011 = c[sy + 1];
   double c100 = c[sx], c101 = c[sx + 1], c110 = c[sx + sy], c111 = c[sx + sy + 1];
   double fx = f[0], fy = f[1], fz = f[2];
@@ -105,18 +111,9 @@ static double rlmm_esdf_eval(const double* p, double* g) {
 /* Hessian of the trilinear field at p[3] into h[9] (column-major 3 x 3): the diagonal is
    zero inside a cell; mixed terms are zero along a clamped axis */
 static void rlmm_esdf_hess(const double* p, double* h) {
-  casadi_int i0[3]; double f[3]; int outside[3];
-  for (int a = 0; a < 3; ++a) {
-    double u = (p[a] - rlmm_o[a]) / rlmm_res, hi = (double)(rlmm_n[a] - 1);
-    outside[a] = (u < 0.0) || (u > hi);
-    if (u < 0.0) u = 0.0;
-    if (u > hi) u = hi;
-    casadi_int i = (casadi_int)floor(u);
-    if (i > rlmm_n[a] - 2) i = rlmm_n[a] - 2;
-    i0[a] = i; f[a] = u - (double)i;
-  }
-  const casadi_int ny = rlmm_n[1], nz = rlmm_n[2], sx = ny * nz, sy = nz;
-  const double* c = rlmm_vals + (i0[0] * ny + i0[1]) * nz + i0[2];
+  double f[3]; int outside[3];
+  const double* c = rlmm_cell(p, f, outside);
+  const casadi_int sx = rlmm_n[1] * rlmm_n[2], sy = rlmm_n[2];
   double c000 = c[0], c001 = c[1], c010 = c[sy], c011 = c[sy + 1];
   double c100 = c[sx], c101 = c[sx + 1], c110 = c[sx + sy], c111 = c[sx + sy + 1];
   double r2 = rlmm_res * rlmm_res;
