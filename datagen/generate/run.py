@@ -160,6 +160,7 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
     """Run units until every stream is satisfied, committing each result as it arrives."""
     pending: list[Unit] = []
     for st in streams:
+        pending.extend(st.gaps())  # a resumed run: what the interrupted one had in flight
         pending.extend(st.plan_more(pipeline.generate.expected_yield))
     # units of one scene next to each other: workers keep the scene they last loaded
     order = {(st.scene.kind, st.scene.index): k for k, st in enumerate(sorted(streams, key=lambda s: (s.scene.kind != "train", s.scene.index)))}

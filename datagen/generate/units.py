@@ -115,6 +115,12 @@ class StreamState:
         """The first ``quota`` qualifying indices (only meaningful once satisfied)."""
         return self.prefix()[1][: self.quota]
 
+    def gaps(self) -> list[Unit]:
+        """Batches handed out but not committed: at the start of a resumed run, the units
+        the interrupted run had in flight. They must run again, or the contiguous prefix
+        (and with it the stream) could never complete."""
+        return [self.unit(b) for b in range(self.planned) if b not in self.done]
+
     def plan_more(self, expected_yield: float) -> list[Unit]:
         """Units to add so that, at the expected yield, the quota would be met."""
         if self.satisfied:

@@ -141,3 +141,17 @@ def test_real_planner_tiny(tmp_path):
     pipe = load_pipeline("tiny").with_overrides(scenes=1, unseen_scenes=1, workers=2)
     rep = generate(pipe, tmp_path / "ds", progress=False)
     assert rep.rows.get("il", 0) > 0, rep.to_dict()
+
+
+def test_resume_reruns_the_batches_an_interrupted_run_had_in_flight():
+    """Batches 0 and 2 committed, batch 1 was in flight when the run died: the resumed run
+    must schedule batch 1 again (without it the stream's prefix could never close), and
+    nothing that was committed."""
+    from datagen.generate.units import SceneRef, StreamState
+
+    st = StreamState("il", SceneRef(0, "proc-0", 0, "train"), quota=3, max_candidates=12, batch_size=2)
+    st.planned, st.done = 3, {0: [0], 2: [4, 5]}  # what _scan finds after the kill
+    assert [u.batch for u in st.gaps()] == [1]
+    assert not st.satisfied and st.plan_more(0.6) == []  # plan_more alone waits for batch 1 forever
+    st.done[1] = []
+    assert st.gaps() == [] and st.satisfied and st.selected() == [0, 4, 5]
