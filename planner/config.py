@@ -11,6 +11,10 @@ from typing import Any
 from planner.errors import PlannerUserError
 
 
+#: how the NLPs are evaluated (planner/backend/problem.py)
+BACKENDS = ("auto", "native", "python")
+
+
 @dataclass
 class Weights:
     """Cost weights of the back end (dimensionless multipliers of each term's mean)."""
@@ -82,6 +86,8 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if self.knots < 6:
             raise PlannerUserError(f"planner.knots must be >= 6, got {self.knots}")
+        if self.backend not in BACKENDS:
+            raise PlannerUserError(f"planner.backend must be one of {BACKENDS}, got {self.backend!r}")
         if not 0 < self.velocity_fraction <= 1:
             raise PlannerUserError(f"planner.velocity_fraction must be in (0, 1], got {self.velocity_fraction}")
         lo, hi = self.relaxed.max_iter_min, self.relaxed.max_iter_max

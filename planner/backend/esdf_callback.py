@@ -21,7 +21,6 @@ class ESDFHolder:
 
     def __init__(self) -> None:
         self.esdf = None
-        self.evaluations = 0
 
     def require(self):
         if self.esdf is None:
@@ -53,7 +52,6 @@ class _ESDFJacobian(ca.Callback):
     def eval(self, arg):
         P = np.asarray(arg[0]).reshape(3, self.n, order="F")
         _, g = self.holder.require().query_grad(P.T)
-        self.holder.evaluations += 1
         # nonzeros in column-major order: column 3i+k holds d d_i / d P[k, i]
         return [ca.DM(self._sp, g.reshape(-1))]
 
@@ -82,7 +80,6 @@ class ESDFCallback(ca.Callback):
     def eval(self, arg):
         P = np.asarray(arg[0]).reshape(3, self.n, order="F")
         d = self.holder.require().query(P.T)
-        self.holder.evaluations += 1
         return [ca.DM(d.reshape(1, -1))]
 
     def has_jacobian(self) -> bool:

@@ -24,13 +24,13 @@ from typing import Callable
 
 import casadi as ca
 
+from planner.config import BACKENDS
 from planner.errors import PlannerUserError
 
 from . import native
 from .esdf_callback import ESDFCallback, ESDFHolder
 
 log = logging.getLogger(__name__)
-BACKENDS = ("auto", "native", "python")
 
 
 class ESDFProblem:

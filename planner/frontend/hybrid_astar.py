@@ -16,6 +16,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -77,14 +78,18 @@ class Footprint:
         py = y[..., None] + s * self.offsets[:, 0] + c * self.offsets[:, 1]
         return (field.lookup(np.stack([px, py], -1)) - self.required).min(-1)
 
+    @cached_property
+    def reach(self) -> float:
+        """Distance from the base centre to the farthest sample (m)."""
+        return float(np.linalg.norm(self.offsets, axis=1).max())
+
     def free(self, field: FloorField, x, y, th) -> np.ndarray:
         """``clearance(...) >= 0``, answered from the centre's distance where that decides it
         (the distance field is 1-Lipschitz: a centre farther than the farthest sample's
         reach is free); only undecided poses pay for the full sample test."""
         x, y, th = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float), np.asarray(th, float))
         d = field.lookup(np.stack([x, y], -1))
-        reach = float(np.linalg.norm(self.offsets, axis=1).max())
-        out = d >= reach + self.required + field.resolution  # bilinear interpolation error margin
+        out = d >= self.reach + self.required + field.resolution  # bilinear interpolation error margin
         todo = ~out & (d > 0)
         if todo.any():
             out[todo] = self.clearance(field, x[todo], y[todo], th[todo]) >= 0
