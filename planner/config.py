@@ -13,6 +13,8 @@ from planner.errors import PlannerUserError
 
 #: how the NLPs are evaluated (planner/backend/problem.py)
 BACKENDS = ("auto", "native", "python")
+#: the trajectory NLP's Hessian (planner/backend/gauss_newton.py)
+HESSIANS = ("gauss-newton", "limited-memory")
 
 
 @dataclass
@@ -28,6 +30,9 @@ class Weights:
     regularize: float = 1e-3  # pulls toward the front-end guess, keeps the problem well posed
     path_length: float = 0.1  # on the mean squared base arc length per segment (m^2)
     uniform_speed: float = 500.0  # on the variance of the per-segment base arc length (m^2)
+    # on the mean squared arm joint step (rad^2): without it the Gauss-Newton solves fold the
+    # arm in and out along the base's turns (arm path 15 rad on the benchmark tasks; 8 here)
+    arm_motion: float = 20.0
 
 
 @dataclass
@@ -37,7 +42,7 @@ class SolverOptions:
     max_iter: int = 800  # the binding limit (deterministic); ~3.5 ms per iteration compiled
     tol: float = 1e-4
     acceptable_tol: float = 1e3  # effectively off: see the acceptable_* notes in backend/nlp.py
-    acceptable_iter: int = 5
+    acceptable_iter: int = 3
     # a safety net only: a solve stopped by CPU time depends on machine load, so the same
     # seed could give different rows; iteration caps do not
     max_cpu_time: float = 60.0
@@ -57,6 +62,10 @@ class RelaxedMode:
     max_iter_max: int = 15
     max_cpu_time: float = 10.0  # safety net; the iteration cap is what stops a relaxed solve
     weight_scale: tuple[float, float] = (0.2, 1.0)
+    # the Hessian of relaxed solves: a few Gauss-Newton steps already finish most plans (12
+    # of 25 relaxed plans had no defect, against 5 of 25 with L-BFGS), so relaxed solves
+    # stop a first-order (L-BFGS) run early, as REMANI-style relaxed convergence does
+    hessian: str = "limited-memory"
 
 
 @dataclass
@@ -74,6 +83,15 @@ class PlannerConfig:
     # "auto": compile the NLPs to C when a C compiler works (planner/backend/native.py), else
     # interpret them; "native" / "python" force one
     backend: str = "auto"
+    # "gauss-newton": a structured Hessian model (FK Jacobians, exact for the knot terms and
+    # constraints; planner/backend/gauss_newton.py), compiled back end only (the interpreted
+    # one always uses L-BFGS); "limited-memory": IPOPT's L-BFGS (~4x the iterations)
+    hessian: str = "gauss-newton"
+    # Levenberg-Marquardt damping added to the Gauss-Newton model (times IPOPT's objective
+    # factor): it shortens the first, long Newton steps, which otherwise can carry the base
+    # across a thin obstacle into a local minimum inside it (7 of 100 benchmark plans at 0;
+    # none of those 7 at 10). It changes the steps, not the solution.
+    gn_damping: float = 10.0
     ipopt_print_level: int = 0  # 5 prints IPOPT's iteration log (debugging)
     weights: Weights = field(default_factory=Weights)
     converged: SolverOptions = field(default_factory=SolverOptions)
@@ -88,6 +106,12 @@ class PlannerConfig:
             raise PlannerUserError(f"planner.knots must be >= 6, got {self.knots}")
         if self.backend not in BACKENDS:
             raise PlannerUserError(f"planner.backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.hessian not in HESSIANS:
+            raise PlannerUserError(f"planner.hessian must be one of {HESSIANS}, got {self.hessian!r}")
+        if self.relaxed.hessian not in HESSIANS:
+            raise PlannerUserError(f"planner.relaxed.hessian must be one of {HESSIANS}, got {self.relaxed.hessian!r}")
+        if self.gn_damping < 0:
+            raise PlannerUserError(f"planner.gn_damping must be >= 0, got {self.gn_damping}")
         if not 0 < self.velocity_fraction <= 1:
             raise PlannerUserError(f"planner.velocity_fraction must be in (0, 1], got {self.velocity_fraction}")
         lo, hi = self.relaxed.max_iter_min, self.relaxed.max_iter_max

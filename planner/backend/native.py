@@ -78,7 +78,7 @@ static const double* rlmm_cell(const double* p, double* f, int* outside) {
     outside[a] = (u < 0.0) || (u > hi);
     if (u < 0.0) u = 0.0;
     if (u > hi) u = hi;
-    casadi_int i = (casadi_int)floor(u);
+    casadi_int i = (casadi_int)u; /* u >= 0 here: truncation is floor, without the libm call */
     if (i > rlmm_n[a] - 2) i = rlmm_n[a] - 2;
     i0[a] = i; f[a] = u - (double)i;
   }

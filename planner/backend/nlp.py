@@ -41,6 +41,7 @@ from planner.config import PlannerConfig
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
 
+from .gauss_newton import blocks_source, gauss_newton_hessian
 from .problem import ESDFProblem
 from .self_collision import SelfCollisionTerms
 
@@ -53,8 +54,8 @@ LATERAL_SCALE_M = 0.01
 _BASE_OPTS = {
     "ipopt.sb": "yes",
     "print_time": False,
-    # L-BFGS: CasADi generates ~90 MB of C for this problem's exact Lagrangian Hessian (and
-    # interpreted it costs ~0.6 s per iteration); the 9-variable IK does use exact Hessians
+    # L-BFGS unless the problem brings its Gauss-Newton Hessian (gauss_newton.py; compiled
+    # back end): CasADi generates ~90 MB of C for this problem's exact Lagrangian Hessian
     "ipopt.hessian_approximation": "limited-memory",
     "ipopt.limited_memory_max_history": 10,
     # "Acceptable" = feasible to 0.1 % of every (normalized) limit while the cost has
@@ -92,8 +93,11 @@ class TrajectoryNLP:
         self.n_conf = Kn + (Kn - 1 if cfg.midpoint_checks else 0)
         n_pts = robot.spheres.count * self.n_conf
         self.esdf_name = f"esdf_{n_pts}"
+        self.blocks_name = f"gn_blocks_k{Kn}_c{self.n_conf}"
+        externals = {self.blocks_name: blocks_source(self.blocks_name, robot.spheres.count, self.n_conf, Kn)} if cfg.hessian == "gauss-newton" else {}
         self._bounds()
-        self.problem = ESDFProblem(f"traj_k{Kn}", self._make_problem, {self.esdf_name: n_pts}, _BASE_OPTS, cfg.backend)
+        self.problem = ESDFProblem(f"traj_k{Kn}", self._make_problem, {self.esdf_name: n_pts}, _BASE_OPTS, cfg.backend,
+                                   externals=externals)  # fmt: skip
 
     @property
     def backend(self) -> str:
@@ -152,7 +156,12 @@ class TrajectoryNLP:
         # equal arc length per segment: chunks are resampled uniformly in base arc length
         # (Appendix C), so an arm that moves while the base stands would jump in the chunk
         J_unif = ca.sumsqr(U[0, :] - ca.sum2(U[0, :]) / (Kn - 1)) / (Kn - 1)
-        J_q = scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len + w.uniform_speed * J_unif
+        # arm joint travel: with a Newton-type Hessian the optimizer otherwise folds the arm in
+        # and out along the base's turns (it lowers the spheres' accelerations) and doubles
+        # the arm's path length
+        J_arm = ca.sumsqr(Q[3:, 1:] - Q[3:, :-1]) / ((Kn - 1) * 6)
+        J_q = (scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len
+               + w.uniform_speed * J_unif + w.arm_motion * J_arm)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit
         v, om, oma = robot.max_linear_velocity, robot.max_angular_velocity, float(robot.velocity_limit[3])
@@ -193,12 +202,21 @@ class TrajectoryNLP:
             + s_obst * (w.collision * J_obst + w.self_collision * J_self)
             + s_smooth * w.smooth_sphere * J_ss
         )
-        return {"x": xm, "p": pm, "f": J, "g": gm}
+        out = {"x": xm, "p": pm, "f": J, "g": gm}
+        if cfg.hessian == "gauss-newton" and self.blocks_name in esdf_fns:  # compiled back end only
+            out["hess_lag"] = gauss_newton_hessian(
+                robot=robot, cfg=cfg, n_conf=n_conf, xs=xs, p=p, f_knots=w.goal * d_goal2 + J_q, g=g, xm=xm, pm=pm, Qm=Qm,
+                P_all=P_all, esdf=esdf_fns[self.esdf_name], blocks=esdf_fns[self.blocks_name], sph_fn=sph_fn, scale_obst=s_obst,
+                scale_smooth=s_smooth)  # fmt: skip
+        return out
 
     # ------------------------------------------------------------------ solving
     def _solver(self, max_iter: int, tol: float, acceptable_tol: float, acceptable_iter: int, max_cpu_time: float,
-                obj_change_tol: float):  # fmt: skip
+                obj_change_tol: float, hessian: str | None = None):  # fmt: skip
+        # "limited-memory" forces L-BFGS; otherwise the problem's own (Gauss-Newton if it has one)
+        extra = {"ipopt.hessian_approximation": "limited-memory"} if hessian == "limited-memory" else {}
         return self.problem.solver({
+            **extra,
             "ipopt.print_level": int(self.cfg.ipopt_print_level),
             "ipopt.max_iter": int(max_iter),
             "ipopt.tol": float(tol),
@@ -251,7 +269,7 @@ class TrajectoryNLP:
         elif mode == "relaxed":
             r = cfg.relaxed
             it = int(max_iter if max_iter is not None else r.max_iter_max)
-            solver = self._solver(it, 1e-2, 1e-1, 1, r.max_cpu_time, cfg.converged.obj_change_tol)
+            solver = self._solver(it, 1e-2, 1e-1, 1, r.max_cpu_time, cfg.converged.obj_change_tol, r.hessian)
         else:
             raise ValueError(f"mode must be 'converged' or 'relaxed', got {mode!r}")
         self.problem.bind(esdf)

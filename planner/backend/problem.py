@@ -11,6 +11,10 @@ function that, given one CasADi ESDF function per query size, returns the MX pro
   machine: slower, but needs no C compiler;
 * ``auto``   : ``native`` when a C compiler works, else ``python``.
 
+``make_problem`` may add ``"hess_lag"``: a Function ``(x, p, lam_f, lam_g) -> upper triangle
+of the Lagrangian's Hessian`` (named ``nlp_hess_l``) that replaces IPOPT's Hessian (L-BFGS or
+CasADi's exact one); compiled, it is generated into the same library.
+
 Both read the same grid with the same formula as ``ESDF.query`` (they agree to 1e-14).
 """
 
@@ -35,9 +39,12 @@ log = logging.getLogger(__name__)
 
 class ESDFProblem:
     def __init__(self, tag: str, make_problem: Callable[[dict[str, ca.Function]], dict], sizes: dict[str, int],
-                 base_opts: dict, backend: str = "auto", native_opts: dict | None = None) -> None:  # fmt: skip
+                 base_opts: dict, backend: str = "auto", native_opts: dict | None = None,
+                 externals: dict[str, str] | None = None) -> None:  # fmt: skip
         """``native_opts`` override ``base_opts`` on the compiled back end only (e.g. exact
-        Hessians, which the C ESDF provides and the Python callback does not)."""
+        Hessians, which the C ESDF provides and the Python callback does not). ``externals``
+        are further C functions ``{name: source}`` passed to ``make_problem`` with the ESDF
+        functions, on the compiled back end only (``make_problem`` must do without them)."""
         if backend not in BACKENDS:
             raise PlannerUserError(f"planner.backend must be one of {BACKENDS}, got {backend!r}")
         self.tag, self.base_opts = tag, dict(base_opts)
@@ -47,7 +54,7 @@ class ESDFProblem:
         if backend in ("auto", "native"):
             try:
                 self.base_opts.update(native_opts or {})
-                self._build_native(make_problem, sizes)
+                self._build_native(make_problem, sizes, externals or {})
                 self.backend = "native"
                 return
             except native.NativeUnavailable as e:
@@ -58,23 +65,35 @@ class ESDFProblem:
         self.holder = ESDFHolder()
         self._callbacks = {k: ESDFCallback(k, n, self.holder) for k, n in sizes.items()}  # CasADi holds weak refs
         self.problem = make_problem(self._callbacks)
+        hess = self.problem.pop("hess_lag", None)
+        if hess is not None:
+            self.base_opts.update({"hess_lag": hess, "ipopt.hessian_approximation": "exact"})
         self.backend = "python"
 
-    def _build_native(self, make_problem, sizes: dict[str, int]) -> None:
-        esdf_c = native.esdf_source(sizes)
-        esdf_lib = native.compile_library([esdf_c], "esdf")
-        fns = {k: ca.external(k, str(esdf_lib)) for k in sizes}
+    def _build_native(self, make_problem, sizes: dict[str, int], externals: dict[str, str]) -> None:
+        ext_c = [native.esdf_source(sizes), *externals.values()]
+        ext_lib = native.compile_library(ext_c, "esdf")
+        fns = {k: ca.external(k, str(ext_lib)) for k in (*sizes, *externals)}
         self.problem = make_problem(fns)
+        hess = self.problem.pop("hess_lag", None)
+        # with a custom Hessian the prototype must not build CasADi's own (L-BFGS in base_opts)
         proto = ca.nlpsol(self.tag, "ipopt", self.problem, {**self.base_opts, "ipopt.print_level": 0, "print_time": False})
         with tempfile.TemporaryDirectory() as tmp:
             cwd = os.getcwd()
             os.chdir(tmp)  # generate_dependencies writes into the working directory
             try:
                 proto.generate_dependencies(f"{self.tag}.c")
-                src = Path(tmp, f"{self.tag}.c").read_text()
+                srcs = [Path(tmp, f"{self.tag}.c").read_text()]
+                if hess is not None:  # generate_dependencies leaves a custom hess_lag out
+                    cg = ca.CodeGenerator(f"{self.tag}_hess.c")
+                    cg.add(hess)
+                    cg.generate()
+                    srcs.append(Path(tmp, f"{self.tag}_hess.c").read_text())
             finally:
                 os.chdir(cwd)
-        self.lib_path = native.compile_library([src, esdf_c], self.tag)
+        self.lib_path = native.compile_library([*srcs, *ext_c], self.tag)
+        if hess is not None:
+            self.base_opts["ipopt.hessian_approximation"] = "exact"  # reads nlp_hess_l from the library
         self._lib = native.load(self.lib_path)
 
     def solver(self, opts: dict) -> ca.Function:

@@ -9,6 +9,7 @@ from .terms import (  # noqa: F401
     LAMBDA_KAPPA,
     base_deltas,
     collision_penalty,
+    collision_penalty_gn_weight,
     curvature,
     curvature_penalty,
     goal_distance,

@@ -91,6 +91,17 @@ def collision_penalty(delta, eps_c: float = EPS_C):
     return o.where(delta < 0, eps_c / 2 - delta, buffer * buffer / (2 * eps_c))
 
 
+def collision_penalty_gn_weight(delta, eps_c: float = EPS_C):
+    """Gauss-Newton curvature of Phi along ``delta`` (element-wise, >= 0), for the back end's
+    Hessian model: Phi written as ``rho^2 / 2`` with ``rho = sqrt(2 Phi)``, the weight is
+    ``rho'(delta)^2``. In the buffer this is Phi's exact curvature ``1 / eps_c``; inside an
+    obstacle, where Phi is linear and its exact curvature 0 would give a penetrating sphere
+    no Newton model, it is ``1 / (eps_c - 2 delta)``, continuous at contact; 0 beyond eps_c.
+    """
+    o = ops_for(delta)
+    return o.where(delta < 0, 1.0 / (eps_c - 2 * delta), o.where(delta < eps_c, 1.0 / eps_c, 0.0 * delta))
+
+
 # ----------------------------------------------------------------------------- goal
 def goal_distance(p, p_star):
     """d_goal of eq. goal_distance: RMS distance of the gripper goal spheres, ``[..., G, 3]``."""

@@ -67,8 +67,9 @@ def test_c_esdf_hessian_matches_finite_differences(esdf_lib, proc_scene):
 
 
 def test_native_and_interpreted_trajectory_nlps_agree(robot, proc_scene):
-    """Same objective at the guess and the same iterates: the generated C is the same problem."""
-    nat = TrajectoryNLP(robot, PlannerConfig(backend="native"))
+    """Same objective at the guess and the same iterates: the generated C is the same problem
+    (both with L-BFGS; the interpreted back end has no Gauss-Newton Hessian)."""
+    nat = TrajectoryNLP(robot, PlannerConfig(backend="native", hessian="limited-memory"))
     py = TrajectoryNLP(robot, PlannerConfig(backend="python"))
     assert (nat.backend, py.backend) == ("native", "python")
     rng = np.random.default_rng(0)
