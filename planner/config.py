@@ -30,6 +30,12 @@ class Weights:
     regularize: float = 1e-3  # pulls toward the front-end guess, keeps the problem well posed
     path_length: float = 0.1  # on the mean squared base arc length per segment (m^2)
     uniform_speed: float = 500.0  # on the variance of the per-segment base arc length (m^2)
+    # on the mean over segments of |arm step|^2 / (base arc^2 + 0.05^2): converged
+    # Gauss-Newton plans otherwise slow the base to a stop in the last segments while the arm
+    # finishes its reach, which the arc-length chunk compresses into one step (non_smooth on
+    # 19 of 40 chunks without it, 11 with it). Raising uniform_speed instead (20,000) also
+    # fixed the chunks but pinned the base's speed near obstacles: 17 collisions in 100 plans
+    arm_per_arc: float = 1.0
     # on the mean squared arm joint step (rad^2): without it the Gauss-Newton solves fold the
     # arm in and out along the base's turns (arm path 15 rad on the benchmark tasks; 8 here)
     arm_motion: float = 20.0
@@ -77,6 +83,10 @@ class PlannerConfig:
     velocity_fraction: float = 0.7  # the duration makes the guess use this fraction of the speed limits
     min_duration_s: float = 3.0
     ik_seeds: int = 4
+    # Newton iterations per IK seed: a seed that has not converged by then rarely does (10 %
+    # of solves ran past 100 iterations and took 45 % of the IK time); moving on to the next
+    # seed or target kept as many tasks at 0.26 s per kept task against 0.60 s with 200
+    ik_max_iter: int = 30
     # arm-arm self-collision pairs kept in the optimizer: those involving the distal bodies
     # (the wrist and gripper are what folds back onto the shoulder); labels check all pairs
     self_collision_bodies: tuple[str, ...] = ("link06", "gripperStator", "gripperMover")
@@ -110,6 +120,8 @@ class PlannerConfig:
             raise PlannerUserError(f"planner.hessian must be one of {HESSIANS}, got {self.hessian!r}")
         if self.relaxed.hessian not in HESSIANS:
             raise PlannerUserError(f"planner.relaxed.hessian must be one of {HESSIANS}, got {self.relaxed.hessian!r}")
+        if self.ik_max_iter < 1:
+            raise PlannerUserError(f"planner.ik_max_iter must be >= 1, got {self.ik_max_iter}")
         if self.gn_damping < 0:
             raise PlannerUserError(f"planner.gn_damping must be >= 0, got {self.gn_damping}")
         if not 0 < self.velocity_fraction <= 1:

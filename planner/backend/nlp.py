@@ -50,6 +50,9 @@ from .self_collision import SelfCollisionTerms
 #: (a normalized violation of 1e-3 is 10 micrometres)
 LATERAL_SCALE_M = 0.01
 
+#: base arc length (m) below which a segment counts as "the base stands" in the arm-per-arc cost
+SYNC_ARC_M = 0.05
+
 #: IPOPT options every trajectory solve shares (termination options are per mode)
 _BASE_OPTS = {
     "ipopt.sb": "yes",
@@ -160,7 +163,11 @@ class TrajectoryNLP:
         # and out along the base's turns (it lowers the spheres' accelerations) and doubles
         # the arm's path length
         J_arm = ca.sumsqr(Q[3:, 1:] - Q[3:, :-1]) / ((Kn - 1) * 6)
-        J_q = (scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len
+        # arm motion per base arc length: the stored chunk is resampled uniformly in base arc
+        # length (Appendix C), so an arm step on a segment where the base barely moves lands
+        # in a single chunk step (labelled non_smooth)
+        J_sync = ca.sum2(ca.sum1((Q[3:, 1:] - Q[3:, :-1]) ** 2) / (U[0, :] ** 2 + SYNC_ARC_M**2)) / (Kn - 1)
+        J_q = (w.arm_per_arc * J_sync + scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len
                + w.uniform_speed * J_unif + w.arm_motion * J_arm)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit

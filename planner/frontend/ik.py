@@ -46,7 +46,7 @@ class WholeBodyIK:
         self._esdf_name = f"esdf_{S}"
         opts = {
             "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
-            "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": 200,
+            "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": int(cfg.ik_max_iter),
             "ipopt.tol": 1e-6, "ipopt.acceptable_tol": 1e-4, "ipopt.acceptable_iter": 5,
             "ipopt.max_cpu_time": 10.0, "error_on_fail": False,  # safety net: max_iter binds
         }  # fmt: skip
