@@ -9,27 +9,6 @@ from planner.quality import POS_TOL_M, ROT_TOL_RAD, Checker, label
 from planner.tasks import Rejections, Task
 
 
-@pytest.fixture(scope="module")
-def planner(robot):
-    return ExpertPlanner(robot)
-
-
-@pytest.fixture(scope="module")
-def solved(planner, proc_scene):
-    """The first few tasks of the scene, planned in converged mode (deterministic seeds)."""
-    out = []
-    for seed in range(6):
-        rng = np.random.default_rng(seed)
-        task = planner.make_task(proc_scene, rng, f"t{seed}", seed)
-        if task is None:
-            continue
-        plan = planner.plan(proc_scene, task, "converged", np.random.default_rng(seed))
-        out.append((task, plan))
-        if sum(p.success for _, p in out) >= 1 and len(out) >= 2:
-            break
-    return out
-
-
 def test_tasks_are_feasible_and_start_collision_free(planner, proc_scene, solved, robot):
     assert solved, "no task could be sampled in the test scene"
     world = proc_scene.collision_world()

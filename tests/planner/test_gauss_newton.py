@@ -8,26 +8,18 @@ from planner.backend import native
 from planner.backend.nlp import TrajectoryNLP
 from planner.config import PlannerConfig
 from planner.errors import PlannerUserError
-from planner.expert import ExpertPlanner
 
 pytestmark = pytest.mark.skipif(native.compiler() is None, reason="no C compiler")
 
 
 @pytest.fixture(scope="module")
-def converged(robot, proc_scene):
-    """A converged plan and the solver's functions at its solution."""
-    planner = ExpertPlanner(robot)
+def converged(planner, solved):
+    """A converged plan (``solved``, tests/planner/conftest.py) and the solver's functions at
+    its solution."""
     assert planner.nlp.backend == "native" and planner.cfg.hessian == "gauss-newton"
-    for seed in range(6):
-        rng = np.random.default_rng(seed)
-        task = planner.make_task(proc_scene, rng, f"t{seed}", seed)
-        if task is None:
-            continue
-        plan = planner.plan(proc_scene, task, "converged", np.random.default_rng(seed))
-        if plan.success:
-            break
-    else:
-        pytest.fail("no converged plan on the test scene")
+    ok = [(t, p) for t, p in solved if p.success]
+    assert ok, "no converged plan on the test scene"
+    task, plan = ok[0]
     nlp = planner.nlp
     o = nlp.cfg.converged
     solver = nlp._solver(o.max_iter, o.tol, o.acceptable_tol, o.acceptable_iter, o.max_cpu_time, o.obj_change_tol)
