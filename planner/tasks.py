@@ -36,6 +36,12 @@ class TaskConfig:
     target_height_m: tuple[float, float] = (0.10, 0.25)  # tool centre above the region surface
     approach_max_up: float = 0.3  # tool x axis (approach) z-component at most this (no reaching upward)
     travel_pose_noise_rad: float = 0.25
+    # the folded travel arm turned about its vertical shoulder axis (q1) and its wrist roll
+    # (q6) by uniform angles in +-these (clipped to the joint limits): the robot arrives with
+    # its folded arm in any orientation. On 28 tasks the stored chunks' mean arm path rose
+    # from 4.6 to 5.9 rad with them (the paper's Table 1: about 8 rad)
+    travel_yaw_range_rad: float = 2.6
+    travel_roll_range_rad: float = 2.8
     max_attempts: int = 40
 
 
@@ -123,6 +129,8 @@ def sample_target_pose(region, rng: np.random.Generator, cfg: TaskConfig, approa
 def travel_arm(robot: RobotModel, rng: np.random.Generator, cfg: TaskConfig) -> np.ndarray:
     base = TRAVEL_POSES[rng.integers(len(TRAVEL_POSES))]
     q = base + rng.normal(0.0, cfg.travel_pose_noise_rad, size=6)
+    q[0] += rng.uniform(-cfg.travel_yaw_range_rad, cfg.travel_yaw_range_rad)
+    q[5] += rng.uniform(-cfg.travel_roll_range_rad, cfg.travel_roll_range_rad)
     return np.clip(q, robot.arm_lower, robot.arm_upper)
 
 
