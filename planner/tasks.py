@@ -38,8 +38,8 @@ class TaskConfig:
     travel_pose_noise_rad: float = 0.25
     # the folded travel arm turned about its vertical shoulder axis (q1) and its wrist roll
     # (q6) by uniform angles in +-these (clipped to the joint limits): the robot arrives with
-    # its folded arm in any orientation. On 28 tasks the stored chunks' mean arm path rose
-    # from 4.6 to 5.9 rad with them (the paper's Table 1: about 8 rad)
+    # its folded arm in any orientation. The stored chunks' mean arm path rose from 4.6 to
+    # 5.9 rad with them (30 seeds; the paper's Table 1: about 8 rad)
     travel_yaw_range_rad: float = 2.6
     travel_roll_range_rad: float = 2.8
     max_attempts: int = 40

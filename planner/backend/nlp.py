@@ -162,11 +162,12 @@ class TrajectoryNLP:
         # arm joint travel: with a Newton-type Hessian the optimizer otherwise folds the arm in
         # and out along the base's turns (it lowers the spheres' accelerations) and doubles
         # the arm's path length
-        J_arm = ca.sumsqr(Q[3:, 1:] - Q[3:, :-1]) / ((Kn - 1) * 6)
+        dA = Q[3:, 1:] - Q[3:, :-1]  # arm joint steps per segment
+        J_arm = ca.sumsqr(dA) / ((Kn - 1) * 6)
         # arm motion per base arc length: the stored chunk is resampled uniformly in base arc
         # length (Appendix C), so an arm step on a segment where the base barely moves lands
         # in a single chunk step (labelled non_smooth)
-        J_sync = ca.sum2(ca.sum1((Q[3:, 1:] - Q[3:, :-1]) ** 2) / (U[0, :] ** 2 + SYNC_ARC_M**2)) / (Kn - 1)
+        J_sync = ca.sum2(ca.sum1(dA**2) / (U[0, :] ** 2 + SYNC_ARC_M**2)) / (Kn - 1)
         J_q = (w.arm_per_arc * J_sync + scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len
                + w.uniform_speed * J_unif + w.arm_motion * J_arm)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
@@ -174,7 +175,7 @@ class TrajectoryNLP:
         v, om, oma = robot.max_linear_velocity, robot.max_angular_velocity, float(robot.velocity_limit[3])
         # <= 0: |dtheta| <= kappa_max |s| (s = chord / sinc), without a square root
         curv_g = (dths * sinc) ** 2 - (robot.kappa_max**2) * (dxs**2 + dys**2)
-        dq = (Q[3:, 1:] - Q[3:, :-1]) / (dt * oma)
+        dq = dA / (dt * oma)
         _, g_last, _, _ = fk(Q[:, -1])
         d_goal2 = ca.sumsqr(g_last - goal) / G  # goal: d_goal^2 at the last knot (Appendix A)
         g = ca.vertcat((lat / LATERAL_SCALE_M).T, curv_g.T, (U[0, :] / (dt * v)).T, (U[1, :] / (dt * om)).T, ca.reshape(dq, -1, 1),

@@ -11,9 +11,9 @@ function that, given one CasADi ESDF function per query size, returns the MX pro
   machine: slower, but needs no C compiler;
 * ``auto``   : ``native`` when a C compiler works, else ``python``.
 
-``make_problem`` may add ``"hess_lag"``: a Function ``(x, p, lam_f, lam_g) -> upper triangle
-of the Lagrangian's Hessian`` (named ``nlp_hess_l``) that replaces IPOPT's Hessian (L-BFGS or
-CasADi's exact one); compiled, it is generated into the same library.
+On the compiled back end ``make_problem`` may add ``"hess_lag"``: a Function ``(x, p, lam_f,
+lam_g) -> upper triangle of the Lagrangian's Hessian`` (named ``nlp_hess_l``), generated into
+the same library, that replaces IPOPT's Hessian (L-BFGS or CasADi's exact one).
 
 Both read the same grid with the same formula as ``ESDF.query`` (they agree to 1e-14).
 """
@@ -65,9 +65,8 @@ class ESDFProblem:
         self.holder = ESDFHolder()
         self._callbacks = {k: ESDFCallback(k, n, self.holder) for k, n in sizes.items()}  # CasADi holds weak refs
         self.problem = make_problem(self._callbacks)
-        hess = self.problem.pop("hess_lag", None)
-        if hess is not None:
-            self.base_opts.update({"hess_lag": hess, "ipopt.hessian_approximation": "exact"})
+        if "hess_lag" in self.problem:
+            raise ValueError(f"{tag}: a custom hess_lag needs the compiled back end (it is generated into its library)")
         self.backend = "python"
 
     def _build_native(self, make_problem, sizes: dict[str, int], externals: dict[str, str]) -> None:

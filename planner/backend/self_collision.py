@@ -41,10 +41,6 @@ class SelfCollisionTerms:
 
     def __call__(self, Sk, qk):
         """Column of penalties for sphere centres ``Sk`` (3 x S) at configuration ``qk``."""
-        return C.collision_penalty(self.deltas(Sk, qk))
-
-    def deltas(self, Sk, qk):
-        """Column of clearances (the penalties' arguments) for ``Sk`` at ``qk``."""
         sp = self.robot.spheres
         x, y, th = qk[0], qk[1], qk[2]
         c, s = ca.cos(th), ca.sin(th)
@@ -55,8 +51,8 @@ class SelfCollisionTerms:
             for c_box, h_box in self.boxes:
                 qd = ca.fabs(pb - c_box) - h_box
                 sdf = ca.sqrt(ca.sumsqr(ca.fmax(qd, 0)) + 1e-9) + ca.fmin(ca.mmax(qd), 0)
-                out.append(sdf - sp.radius[i])
+                out.append(C.collision_penalty(sdf - sp.radius[i]))
         for i, j in self.pairs:
             dist = ca.sqrt(ca.sumsqr(Sk[:, i] - Sk[:, j]) + 1e-9)
-            out.append(dist - sp.radius[i] - sp.radius[j] + self.slack)
+            out.append(C.collision_penalty(dist - sp.radius[i] - sp.radius[j] + self.slack))
         return ca.vertcat(*out)
