@@ -87,6 +87,12 @@ class PlannerConfig:
     # of solves ran past 100 iterations and took 45 % of the IK time); moving on to the next
     # seed or target kept as many tasks at 0.26 s per kept task against 0.60 s with 200
     ik_max_iter: int = 30
+    # pull of the IK's base toward its seed pose (per m^2). Seeds stand on free floor facing
+    # the target; with only the 1e-3 regularization every seed slid to the same base pose,
+    # often under a table top, which the front end's footprint test then refused (167 of 399
+    # IK solves in 60 sampled tasks). With 1.0: 213 solves for the same 60 tasks, task
+    # sampling 0.33 -> 0.11 s per kept task
+    ik_base_weight: float = 1.0
     # arm-arm self-collision pairs kept in the optimizer: those involving the distal bodies
     # (the wrist and gripper are what folds back onto the shoulder); labels check all pairs
     self_collision_bodies: tuple[str, ...] = ("link06", "gripperStator", "gripperMover")
@@ -102,6 +108,9 @@ class PlannerConfig:
     # across a thin obstacle into a local minimum inside it (7 of 100 benchmark plans at 0;
     # none of those 7 at 10). It changes the steps, not the solution.
     gn_damping: float = 10.0
+    # each base segment keeps the front-end guess's drive direction (forward or reverse),
+    # except next to the guess's own cusps (backend/nlp.py constraint_bounds)
+    keep_drive_direction: bool = True
     ipopt_print_level: int = 0  # 5 prints IPOPT's iteration log (debugging)
     weights: Weights = field(default_factory=Weights)
     converged: SolverOptions = field(default_factory=SolverOptions)
@@ -110,6 +119,10 @@ class PlannerConfig:
     # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
     # the back end shortens anyway
     astar_heuristic_weight: float = 2.0
+    # hybrid A*: cost (m) per change of drive direction, and an analytic (Dubins) expansion
+    # every this many expansions (0: off); see frontend/hybrid_astar.py
+    astar_switch_penalty: float = 2.0
+    astar_shot_every: int = 4
 
     def __post_init__(self) -> None:
         if self.knots < 6:

@@ -17,12 +17,13 @@ import numpy as np
 
 from planner.backend.nlp import SolveResult, TrajectoryNLP
 from planner.config import PlannerConfig
-from planner.frontend.hybrid_astar import FloorField, Footprint, hybrid_astar
+from planner.frontend.hybrid_astar import APPROACH_CLEARANCE_M, APPROACH_LENGTHS_M, FloorField, Footprint, approach_segment, hybrid_astar
 from planner.frontend.ik import WholeBodyIK
+from planner.frontend.reach import ReachMap
 from planner.quality import Checker, self_collision
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
-from planner.tasks import Rejections, Task, TaskConfig, robot_clearance, sample_target_pose, travel_arm
+from planner.tasks import Rejections, Task, TaskConfig, approach_pitch_range, robot_clearance, sample_target_pose, travel_arm
 
 FLOOR_BAND = "body"  # base paths avoid everything up to the tucked arm's height (not under tables)
 
@@ -88,6 +89,7 @@ class ExpertPlanner:
         self.task_cfg = task_cfg or TaskConfig()
         self.nlp = TrajectoryNLP(robot, self.cfg)
         self.ik = WholeBodyIK(robot, self.cfg)
+        self.reach = ReachMap.build(robot)
         self.footprint = Footprint.for_box(robot.base_length, robot.base_width)
         self._scene_id = None
         self._field = None
@@ -119,6 +121,15 @@ class ExpertPlanner:
         """Footprint free of every obstacle up to the tucked arm's height (the A* test)."""
         return self.footprint.clearance(self._field, x, y, th) >= 0
 
+    def _goal_base_reachable(self, pose) -> bool:
+        """The goal base pose is free and, if it is tight against an obstacle, has a straight
+        approach (``hybrid_astar``'s pre-pose): a base wedged into a pocket it cannot drive
+        into made the front end exhaust its budget and fall back to a holonomic guess."""
+        clear = float(self.footprint.clearance(self._field, *pose))
+        if clear < 0:
+            return False
+        return clear >= APPROACH_CLEARANCE_M or approach_segment(self._field, self.footprint, np.asarray(pose, float))[0] is not None
+
     # ------------------------------------------------------------------ tasks
     def make_task(self, scene, rng: np.random.Generator, task_id: str, seed: int, rejections: Rejections | None = None) -> Task | None:
         """Draw a feasible task or return None after ``max_attempts`` (reasons counted)."""
@@ -133,12 +144,15 @@ class ExpertPlanner:
             # a target on the region that some free base pose can reach (mount 0.25-0.6 m away)
             pts = region.sample(8, rng, cfg.target_height_m)
             stands = np.zeros((0, 3))
+            pitches = approach_pitch_range(region)
             for p in pts:
+                if not self.reach.height_reachable(p[2], pitches):
+                    continue
                 stands = self.ik.base_poses_near(self._free_pose, p, rng, n=8)
                 if len(stands):
                     break
             if len(stands) == 0:
-                rej.add("no_base_pose_near_target")
+                rej.add("no_base_pose_near_target" if any(self.reach.height_reachable(z, pitches) for z in pts[:, 2]) else "target_out_of_reach")
                 continue
             b = stands[rng.integers(len(stands))]
             mount = b[:2] + np.array([[math.cos(b[2]), -math.sin(b[2])], [math.sin(b[2]), math.cos(b[2])]]) @ np.asarray(self.robot.spec["mount"]["xyz_m"][:2])
@@ -146,6 +160,9 @@ class ExpertPlanner:
             T = sample_target_pose(region, rng, cfg, approach_yaw=yaw, position=p)
             if T[2, 0] > cfg.approach_max_up:
                 rej.add("target_faces_up")
+                continue
+            if not self.reach.reachable(T):  # the IK would fail on every seed
+                rej.add("target_out_of_reach")
                 continue
             goal_pts = K.goal_points_for_pose(self.robot, T)
             if self._target_buried(scene, goal_pts):
@@ -167,7 +184,7 @@ class ExpertPlanner:
             if ik.q is None:
                 rej.add(f"ik_{ik.reason}")
                 continue
-            if self.footprint.clearance(self._field, *ik.q[:3]) < 0:
+            if not self._goal_base_reachable(ik.q[:3]):
                 rej.add("goal_base_blocked")
                 continue
             return Task(task_id, scene.id, int(seed), start, T, goal_pts, region.category, ik.q)
@@ -196,8 +213,13 @@ class ExpertPlanner:
             if ik.q is None:
                 return None, 0.0, f"ik_{ik.reason}", {}
             q_goal = ik.q
-        res = hybrid_astar(self._field, self.footprint, task.start_q[:3], q_goal[:3], kappa_max=self.robot.kappa_max,
-                           max_expansions=self.cfg.astar_max_expansions, heuristic_weight=self.cfg.astar_heuristic_weight)  # fmt: skip
+        # the base path ends on the goal's approach pre-pose, short of the IK's base pose: the
+        # optimizer then finds its own goal configuration. Guesses ending on the IK
+        # configuration (its spheres may press 3 cm into the ESDF) took 4x the iterations
+        _, pre = approach_segment(self._field, self.footprint, np.asarray(q_goal[:3], float), APPROACH_LENGTHS_M)
+        res = hybrid_astar(self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
+                           max_expansions=self.cfg.astar_max_expansions, heuristic_weight=self.cfg.astar_heuristic_weight,
+                           switch_penalty=self.cfg.astar_switch_penalty, shot_every=self.cfg.astar_shot_every)  # fmt: skip
         info = {"astar_expansions": res.expansions, "astar_reason": res.reason}
         if res.path is None:
             return None, 0.0, f"astar_{res.reason}", info

@@ -110,15 +110,27 @@ def _look_rotation(approach: np.ndarray, roll: float) -> np.ndarray:
     return np.column_stack([x, c * y + s * z, -s * y + c * z])
 
 
+#: downward approach pitch (rad) of targets: 0 = horizontal, 0.9 ~ 50 degrees down; inside
+#: a shelf (free height below SHELF_FREE_HEIGHT_M) close to horizontal
+APPROACH_PITCH_RAD = (0.0, 0.9)
+SHELF_APPROACH_PITCH_RAD = (0.0, 0.3)
+SHELF_FREE_HEIGHT_M = 0.35
+
+
+def approach_pitch_range(region) -> tuple[float, float]:
+    """The pitch range targets on ``region`` are drawn from."""
+    return SHELF_APPROACH_PITCH_RAD if region.free_height < SHELF_FREE_HEIGHT_M else APPROACH_PITCH_RAD
+
+
 def sample_target_pose(region, rng: np.random.Generator, cfg: TaskConfig, approach_yaw=None, position=None) -> np.ndarray:
     """A tool pose above ``region``: approach horizontal-to-downward, given (or random) yaw
     and a random roll. The caller picks the yaw from a free base pose, so the gripper comes
     from the side the robot can stand on (not through the wall behind a shelf)."""
     p = region.sample(1, rng, cfg.target_height_m)[0] if position is None else np.asarray(position, float)
     yaw = rng.uniform(-math.pi, math.pi) if approach_yaw is None else float(approach_yaw)
-    pitch = rng.uniform(0.0, 0.9)  # 0 = horizontal, 0.9 rad ~ 50 degrees downward
-    if region.free_height < 0.35:  # inside a shelf: approach close to horizontal
-        pitch = rng.uniform(0.0, 0.3)
+    pitch = rng.uniform(*APPROACH_PITCH_RAD)
+    if region.free_height < SHELF_FREE_HEIGHT_M:  # inside a shelf: approach close to horizontal
+        pitch = rng.uniform(*SHELF_APPROACH_PITCH_RAD)
     approach = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), -math.sin(pitch)])
     T = np.eye(4)
     T[:3, :3] = _look_rotation(approach, rng.uniform(-0.5, 0.5))

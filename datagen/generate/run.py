@@ -55,6 +55,7 @@ class RunReport:
     high: int = 0
     status: dict[str, int] = field(default_factory=dict)
     units_run: int = 0
+    units_skipped: int = 0  # planned ahead, found unnecessary before they ran
     units_reused: int = 0
     stage_s: dict[str, float] = field(default_factory=lambda: {s: 0.0 for s in STAGES})
     wall_s: float = 0.0
@@ -162,9 +163,12 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
     for st in streams:
         pending.extend(st.gaps())  # a resumed run: what the interrupted one had in flight
         pending.extend(st.plan_more(pipeline.generate.expected_yield))
-    # units of one scene next to each other: workers keep the scene they last loaded
+    # units of one scene next to each other (workers keep the scene they last loaded), its
+    # streams interleaved: the units in flight when a stream meets its quota are then
+    # mostly other streams' (stream after stream, up to the whole in-flight window of one
+    # stream was planned-ahead work that ran for nothing)
     order = {(st.scene.kind, st.scene.index): k for k, st in enumerate(sorted(streams, key=lambda s: (s.scene.kind != "train", s.scene.index)))}
-    pending.sort(key=lambda u: (order[(u.scene.kind, u.scene.index)], STREAMS.index(u.stream), u.batch))
+    pending.sort(key=lambda u: (order[(u.scene.kind, u.scene.index)], u.batch, STREAMS.index(u.stream)))
     if not pending:
         return
     by_key = {(st.stream, st.scene.scene_id): st for st in streams}
@@ -175,7 +179,11 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
     try:
         while pending or ex.in_flight():
             while pending and ex.in_flight() < ex.capacity:
-                ex.submit(pending.pop(0))
+                unit = pending.pop(0)
+                if by_key[(unit.stream, unit.scene.scene_id)].covered_before(unit.batch):
+                    report.units_skipped += 1  # planned ahead, no longer needed
+                    continue
+                ex.submit(unit)
             for unit, res in ex.completed():
                 t0 = time.perf_counter()
                 with atomic_path(_unit_path(work, unit.uid)) as tmp:
@@ -197,7 +205,7 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
                 pending.extend(st.plan_more(pipeline.generate.expected_yield))
                 bar.update(_kept(streams) - before)
                 el = time.perf_counter() - t_start
-                bar.set_postfix({"traj/s": f"{cands / el:.2f}", "hq": f"{report.high / max(report.converged, 1):.0%}"})
+                bar.set_postfix({"cand/s": f"{cands / el:.2f}", "hq": f"{report.high / max(report.converged, 1):.0%}"})
     finally:
         ex.close()
         bar.close()

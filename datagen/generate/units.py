@@ -115,6 +115,11 @@ class StreamState:
         """The first ``quota`` qualifying indices (only meaningful once satisfied)."""
         return self.prefix()[1][: self.quota]
 
+    def covered_before(self, b: int) -> bool:
+        """Batches before ``b`` already hold ``quota`` qualifying candidates, so no candidate
+        of batch ``b`` or later can be selected: a unit planned ahead that need not run."""
+        return sum(len(v) for k, v in self.done.items() if k < b) >= self.quota
+
     def gaps(self) -> list[Unit]:
         """Batches handed out but not committed: at the start of a resumed run, the units
         the interrupted run had in flight. They must run again, or the contiguous prefix
@@ -137,6 +142,14 @@ class StreamState:
         return [self.unit(b) for b in new]
 
 
+def stream_batch_size(cfg: GenerateConfig, quota: int) -> int:
+    """Candidates per unit of a stream: ``batch_size``, or fewer when the quota at the
+    expected yield needs fewer (a stream that needs one row does not plan 16 candidates;
+    small runs wasted most of their candidates that way: 160 planned for 28 rows). A
+    function of the configuration only, so units (and rows) stay independent of workers."""
+    return max(1, min(cfg.batch_size, math.ceil(quota / cfg.expected_yield)))
+
+
 def make_streams(cfg: GenerateConfig, train: list[SceneRef], unseen: list[SceneRef]) -> list[StreamState]:
     """Every (stream, scene) with a non-zero quota, in a fixed order."""
     out = []
@@ -144,5 +157,5 @@ def make_streams(cfg: GenerateConfig, train: list[SceneRef], unseen: list[SceneR
         for sc in unseen if stream == "unseen" else train:
             q = cfg.quota(stream)
             if q > 0:
-                out.append(StreamState(stream, sc, q, cfg.max_candidates(stream), cfg.batch_size))
+                out.append(StreamState(stream, sc, q, cfg.max_candidates(stream), stream_batch_size(cfg, q)))
     return out

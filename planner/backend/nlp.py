@@ -248,6 +248,33 @@ class TrajectoryNLP:
         s = np.sign(forward) * chord / np.maximum(sinc, 1e-3)
         return np.stack([s, dth], axis=1)  # [K-1, 2]
 
+    @staticmethod
+    def drive_directions(knots: np.ndarray, min_arc_m: float = 1e-3) -> np.ndarray:
+        """Per segment of base knots ``[K, 3]``: +1 forward, -1 reverse, 0 free (a segment
+        that barely moves, or one next to a change of direction, where a cusp may sit)."""
+        s = TrajectoryNLP.base_controls(knots)[:, 0]
+        d = np.where(np.abs(s) < min_arc_m, 0, np.sign(s)).astype(int)
+        free = d == 0
+        free[1:] |= d[1:] != d[:-1]
+        free[:-1] |= d[:-1] != d[1:]
+        return np.where(free, 0, d)
+
+    def constraint_bounds(self, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(lbg, ubg)`` for a solve from ``guess``: each segment keeps the front end's
+        drive direction (its normalized arc length bounded to [0, 1] forward, [-1, 0] in
+        reverse) except around the guess's own cusps. The stored chunk is resampled
+        uniformly in base arc length (Appendix C), where a cusp the optimizer adds (a few
+        centimetres of reverse to tighten a turn) is a kink: it made most of the chunks'
+        curvature, slip and non_smooth defects."""
+        n1 = self.cfg.knots - 1
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        if not self.cfg.keep_drive_direction:
+            return lbg, ubg
+        d = self.drive_directions(np.asarray(guess, float)[:, :3])
+        lbg[2 * n1 : 3 * n1][d > 0] = 0.0
+        ubg[2 * n1 : 3 * n1][d < 0] = 0.0
+        return lbg, ubg
+
     def guess_to_x(self, guess: np.ndarray) -> np.ndarray:
         return np.concatenate([guess[1:, :3].reshape(-1), guess[1:, 3:].reshape(-1)])
 
@@ -283,15 +310,16 @@ class TrajectoryNLP:
         self.problem.bind(esdf)
         p = self.param_vector(q0, goal_pts, duration_s, guess, weight_scale, weight_scale)
         x0 = self.guess_to_x(guess)
+        lbg, ubg = self.constraint_bounds(guess)
         t0 = time.perf_counter()
-        sol = solver(x0=x0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        sol = solver(x0=x0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
         elapsed = time.perf_counter() - t0
         st = solver.stats()
         x = np.asarray(sol["x"]).ravel()
         gv = np.asarray(sol["g"]).ravel()
         viol = max(
-            float(np.max(np.maximum(self.lbg - gv, 0), initial=0)),
-            float(np.max(np.maximum(gv - self.ubg, 0), initial=0)),
+            float(np.max(np.maximum(lbg - gv, 0), initial=0)),
+            float(np.max(np.maximum(gv - ubg, 0), initial=0)),
             float(np.max(np.maximum(self.lbx - x, 0), initial=0)),
             float(np.max(np.maximum(x - self.ubx, 0), initial=0)),
         )

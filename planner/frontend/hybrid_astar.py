@@ -20,6 +20,21 @@ from functools import cached_property
 
 import numpy as np
 
+from planner.frontend.dubins import dubins_paths
+
+
+#: after the first expansion, analytic expansions are tried only this close to the goal
+#: (obstacle-aware distance, m): farther out they rarely clear the clutter in between
+SHOT_RANGE_M = 3.0
+#: an analytic expansion keeps this footprint clearance (m) except in its last
+#: SHOT_NEAR_GOAL_M, where the goal's own tight spot is
+SHOT_MARGIN_M = 0.1
+SHOT_NEAR_GOAL_M = 0.8
+#: goal base poses closer than this to an obstacle need a free straight approach of one of
+#: APPROACH_LENGTHS_M (``approach_segment``); the front end plans to its pre-pose
+APPROACH_CLEARANCE_M = 0.1
+APPROACH_LENGTHS_M = (0.3, 0.6)
+
 
 @dataclass(frozen=True)
 class FloorField:
@@ -146,8 +161,17 @@ def hybrid_astar(
     max_expansions: int = 3000,
     heading_bins: int = 36,
     heuristic_weight: float = 1.0,
+    switch_penalty: float = 2.0,
+    shot_every: int = 4,
+    shot_step: float = 0.1,
 ) -> AStarResult:
-    """Plan a forward/reverse arc path from ``start`` to ``goal`` (each [x, y, theta])."""
+    """Plan a forward/reverse arc path from ``start`` to ``goal`` (each [x, y, theta]).
+
+    ``switch_penalty`` (m) is charged per change of drive direction (a cusp). Every
+    ``shot_every`` expansions the search tries an analytic expansion: a Dubins path to the
+    goal itself, forward or backward, checked every ``shot_step`` m; the first collision-free
+    one not much longer than the obstacle-aware distance ends the search at the goal pose
+    exactly (0 disables it)."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
     if footprint.clearance(field, *start) < 0:
         return AStarResult(None, 0, "start_blocked")
@@ -181,28 +205,55 @@ def hybrid_astar(
             prims.append((k, direction, loc, cost))
     LX, LY, LT = (np.stack([pr[2][:, a] for pr in prims]) for a in range(3))  # [n_prims, n_sub]
     costs = [pr[3] for pr in prims]
+    prim_dir = [int(pr[1]) for pr in prims]
 
     def key(x, y, th):
         return (int(round(x / res / 2)), int(round(y / res / 2)), int(round((th % (2 * math.pi)) / (2 * math.pi) * heading_bins)) % heading_bins)
 
+    def shot(pose, direction, hv):
+        """A collision-free Dubins path from ``pose`` to the goal, or None (see docstring)."""
+        cands = [(p.length * (reverse_penalty if rev else 1.0) + (switch_penalty if direction and (-1 if rev else 1) != direction else 0.0), p)
+                 for rev in (False, True) for p in dubins_paths(pose, goal, 1.0 / kappa_max, reverse=rev)]  # fmt: skip
+        budget = hv + math.pi / kappa_max + 0.5  # an analytic path may turn around once, no more
+        for c, p in sorted(cands, key=lambda t: t[0])[:4]:
+            if c > budget * max(reverse_penalty, 1.0):
+                break
+            q = p.sample(shot_step)
+            cl = footprint.clearance(field, q[:, 0], q[:, 1], q[:, 2])
+            # free everywhere, and away from the goal's own tight spot with a margin: a path
+            # grazing furniture is a guess the optimizer spends its iterations pushing away
+            far = np.arange(len(q))[::-1] * shot_step > SHOT_NEAR_GOAL_M
+            if (cl >= 0).all() and (cl[far] >= SHOT_MARGIN_M).all():
+                return q
+        return None
+
     start_key = key(*start)
-    nodes = [(start, -1, 0.0)]
+    nodes = [(start, -1, 0.0, 0)]  # pose, parent, g, drive direction into it (0: start)
     best_g = {start_key: 0.0}
     heap = [(heuristic_weight * h(start[0], start[1]), 0.0, 0)]
     expansions = 0
     while heap:
         f, g, idx = heapq.heappop(heap)
-        pose = nodes[idx][0]
-        if g > nodes[idx][2] + 1e-12:
+        pose, _, g_node, direction = nodes[idx]
+        if g > g_node + 1e-12:
             continue
         expansions += 1
+        tail = None
+        if shot_every and (expansions == 1 or expansions % shot_every == 0):
+            hv = h(pose[0], pose[1])
+            if expansions == 1 or hv <= SHOT_RANGE_M:
+                tail = shot(pose, direction, hv)
         dth = (pose[2] - goal[2] + math.pi) % (2 * math.pi) - math.pi
-        if math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= xy_tol and abs(dth) <= heading_tol:
+        if tail is not None or (math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= xy_tol and abs(dth) <= heading_tol):
             chain = []
             while idx >= 0:
                 chain.append(nodes[idx][0])
                 idx = nodes[idx][1]
             path = np.array(chain[::-1])
+            if tail is not None:
+                tail = tail.copy()
+                tail[:, 2] += np.round((path[-1, 2] - tail[0, 2]) / (2 * math.pi)) * 2 * math.pi
+                path = np.vstack([path, tail[1:]])
             path[:, 2] = np.unwrap(path[:, 2])
             return AStarResult(path, expansions, "ok")
         if expansions > max_expansions:
@@ -217,16 +268,32 @@ def hybrid_astar(
         for p in np.nonzero(free)[0]:
             end = np.array([wx[p, -1], wy[p, -1], wt[p, -1]])
             kk = key(*end)
-            ng = g + costs[p]
+            d_p = prim_dir[p]
+            ng = g + costs[p] + (switch_penalty if direction and d_p != direction else 0.0)
             if ng >= best_g.get(kk, math.inf):
                 continue
             hv = h(end[0], end[1])
             if not math.isfinite(hv):
                 continue
             best_g[kk] = ng
-            nodes.append((end, idx, ng))
+            nodes.append((end, idx, ng, d_p))
             heapq.heappush(heap, (ng + heuristic_weight * hv, ng, len(nodes) - 1))
     return AStarResult(None, expansions, "no_path")
+
+
+def approach_segment(field: FloorField, footprint: Footprint, goal: np.ndarray, lengths: tuple[float, ...] = APPROACH_LENGTHS_M,
+                     step: float = 0.1):  # fmt: skip
+    """(straight segment pre-pose -> goal ``[n, 3]``, pre-pose): the first of ``lengths`` whose
+    straight drive into ``goal`` (forward, else backing in) keeps the footprint free, or
+    (None, goal) when there is none."""
+    c, s = math.cos(goal[2]), math.sin(goal[2])
+    for L in lengths:
+        for sign in (1.0, -1.0):  # drive in forward, or back in
+            u = np.linspace(-sign * L, 0.0, max(int(math.ceil(L / step)), 1) + 1)
+            seg = np.column_stack([goal[0] + u * c, goal[1] + u * s, np.full_like(u, goal[2])])
+            if footprint.free(field, seg[:, 0], seg[:, 1], seg[:, 2]).all():
+                return seg, seg[0].copy()
+    return None, goal
 
 
 def grid_path(field: FloorField, H: np.ndarray, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:

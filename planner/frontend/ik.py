@@ -70,7 +70,7 @@ class WholeBodyIK:
         J_reg = ca.sumsqr(q[3:] - seed[3:]) / 6 + ca.sumsqr(q[:2] - seed[:2]) / 2
         p = ca.vertcat(ca.reshape(goal, -1, 1), seed)
         sph_fn = ca.Function("ik_spheres", [q, p], [sph])
-        rest = ca.Function("ik_rest", [q, p], [1e4 * d2 + 50.0 * J_self + 1e-3 * J_reg])
+        rest = ca.Function("ik_rest", [q, p], [1e4 * d2 + 50.0 * J_self + 1e-3 * J_reg + cfg.ik_base_weight * ca.sumsqr(q[:2] - seed[:2])])
         d_sym = ca.SX.sym("d", 1, S)
         obst = ca.Function("ik_obst", [d_sym], [ca.sum2(C.collision_penalty(d_sym - ca.DM(robot.spheres.radius).T)) / S])
         qm, pm = ca.MX.sym("q", 9), ca.MX.sym("p", p.shape[0])

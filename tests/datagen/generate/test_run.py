@@ -155,3 +155,26 @@ def test_resume_reruns_the_batches_an_interrupted_run_had_in_flight():
     assert not st.satisfied and st.plan_more(0.6) == []  # plan_more alone waits for batch 1 forever
     st.done[1] = []
     assert st.gaps() == [] and st.satisfied and st.selected() == [0, 4, 5]
+
+
+def test_units_planned_ahead_are_skipped_once_earlier_batches_cover_the_quota():
+    """Batch 3 was planned at the expected yield, but batches 0-2 already hold the quota:
+    none of its candidates can be among the first ``quota`` qualifying ones, so it need not
+    run. Batch 2 still must while batch 1 is outstanding (its rows could come first)."""
+    from datagen.generate.units import SceneRef, StreamState
+
+    st = StreamState("il", SceneRef(0, "proc-0", 0, "train"), quota=3, max_candidates=40, batch_size=4)
+    st.planned, st.done = 4, {0: [0, 2], 2: [9]}
+    assert not st.covered_before(1) and not st.covered_before(2)
+    assert st.covered_before(3) and st.covered_before(4)
+    st.done[1] = [5]
+    assert st.satisfied and st.selected() == [0, 2, 5]  # batch 2's row is not needed either
+
+
+def test_stream_batches_shrink_to_what_the_quota_needs():
+    from datagen.generate.units import stream_batch_size
+
+    cfg = load_pipeline("paper").generate
+    assert stream_batch_size(cfg, 300) == cfg.batch_size
+    assert stream_batch_size(cfg, 1) == 2  # one row at the expected yield of 0.6
+    assert stream_batch_size(cfg, 0) == 1

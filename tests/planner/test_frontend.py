@@ -1,0 +1,141 @@
+"""The front end's pieces: Dubins paths, hybrid A* with analytic expansions, the arm's
+reachability map, and the drive-direction bounds the back end takes from the guess."""
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.backend.nlp import TrajectoryNLP
+from planner.frontend.dubins import dubins_paths
+from planner.frontend.hybrid_astar import FloorField, Footprint, approach_segment, hybrid_astar
+from planner.frontend.reach import ReachMap
+from planner.robot import kinematics as K
+
+R = 0.5  # the Tracer's minimum turning radius (kappa_max = 2 / m)
+
+
+def _wrap(a):
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def test_dubins_paths_land_on_the_goal_within_the_curvature_bound():
+    rng = np.random.default_rng(0)
+    words = set()
+    for _ in range(300):
+        s = rng.uniform([-3, -3, -np.pi], [3, 3, np.pi])
+        g = rng.uniform([-3, -3, -np.pi], [3, 3, np.pi])
+        paths = dubins_paths(s, g, R)
+        assert paths, "LSL and RSR exist for every pair of poses"
+        assert [p.length for p in paths] == sorted(p.length for p in paths)
+        for p in paths:
+            words.add(p.word)
+            q = p.sample(0.05)
+            # integrated independently of the closed form: chord steps and heading changes
+            assert np.allclose(q[0], s, atol=1e-9)
+            assert np.allclose(q[-1, :2], g[:2], atol=1e-6) and abs(_wrap(q[-1, 2] - g[2])) < 1e-6
+            ds = np.hypot(*np.diff(q[:, :2], axis=0).T)
+            assert (np.abs(np.diff(q[:, 2])) <= 1.01 * ds / R + 1e-9).all()
+            assert p.length >= math.hypot(*(g[:2] - s[:2])) - 1e-9
+    assert words == {"LSL", "RSR", "LSR", "RSL", "RLR", "LRL"}
+
+
+def test_dubins_straight_ahead_and_reverse():
+    fwd = dubins_paths((0, 0, 0), (3, 0, 0), R)[0]
+    assert fwd.length == pytest.approx(3.0) and not fwd.reverse
+    back = dubins_paths((0, 0, 0), (-2, 0, 0), R, reverse=True)[0]
+    assert back.length == pytest.approx(2.0)
+    q = back.sample(0.5)
+    # driven backward: the heading stays 0 while x decreases
+    assert np.allclose(q[:, 2], 0.0) and (np.diff(q[:, 0]) < 0).all()
+    # forward to a pose behind the robot needs a loop: longer than the reverse drive
+    assert dubins_paths((0, 0, 0), (-2, 0, 0), R)[0].length > 2.0 + math.pi * R
+
+
+@pytest.fixture(scope="module")
+def open_floor():
+    """A 10 x 6 m room with a 1 m table block in the middle (distance field by hand)."""
+    res = 0.05
+    xs, ys = np.arange(0, 10, res), np.arange(0, 6, res)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    walls = np.minimum.reduce([X, 10 - X, Y, 6 - Y])
+    dx = np.maximum(np.abs(X - 5) - 0.5, 0)
+    dy = np.maximum(np.abs(Y - 3) - 0.5, 0)
+    table = np.hypot(dx, dy)
+    return FloorField(np.array([0.0, 0.0]), res, np.minimum(walls, table))
+
+
+def test_hybrid_astar_ends_on_the_goal_exactly_with_an_analytic_expansion(open_floor):
+    fp = Footprint.for_box(0.685, 0.57)
+    start, goal = np.array([1.5, 1.5, math.pi]), np.array([8.5, 4.5, 0.5])  # start faces away
+    res = hybrid_astar(open_floor, fp, start, goal, kappa_max=2.0, heuristic_weight=2.0)
+    assert res.reason == "ok"
+    assert np.allclose(res.path[-1, :2], goal[:2], atol=1e-6) and abs(_wrap(res.path[-1, 2] - goal[2])) < 1e-6
+    assert fp.free(open_floor, res.path[:, 0], res.path[:, 1], res.path[:, 2]).all()
+    # no cusp: the turn-around is one direction of travel (the switch penalty and the
+    # forward / backward Dubins shots avoid them)
+    s = TrajectoryNLP.base_controls(res.path)[:, 0]
+    signs = np.sign(s[np.abs(s) > 1e-3])
+    assert (np.diff(signs) == 0).all()
+    # the lattice alone needs far more expansions for the turn-around (here: its whole budget)
+    lat = hybrid_astar(open_floor, fp, start, goal, kappa_max=2.0, heuristic_weight=2.0, shot_every=0)
+    assert lat.expansions > 10 * res.expansions
+
+
+def test_approach_segment_drives_straight_into_a_tight_goal(open_floor):
+    fp = Footprint.for_box(0.685, 0.57)
+    # parked facing the table's west side, 5 cm of clearance left
+    goal = np.array([5 - 0.5 - 0.685 / 2 - fp.required - 0.05, 3.0, 0.0])
+    assert 0 <= fp.clearance(open_floor, *goal) < 0.1
+    seg, pre = approach_segment(open_floor, fp, goal)
+    assert seg is not None
+    assert np.allclose(seg[-1], goal) and pre[0] < goal[0] and pre[1] == goal[1]  # from behind, straight
+    assert fp.free(open_floor, seg[:, 0], seg[:, 1], seg[:, 2]).all()
+    # a pose boxed in ahead and behind (walls across its heading just beyond the
+    # footprint) is free, but has no straight approach
+    x0 = 5.0
+    a = 0.685 / 2 + fp.required + 0.02
+    X = np.arange(0, 10, 0.05)[:, None] + np.zeros((1, 120))
+    pocket = FloorField(open_floor.origin, 0.05, np.minimum(np.abs(X - (x0 - a)), np.abs(X - (x0 + a))))
+    wedged = np.array([x0, 3.0, 0.0])
+    assert fp.clearance(pocket, *wedged) >= 0
+    assert approach_segment(pocket, fp, wedged)[0] is None
+
+
+def test_reach_map_keeps_every_pose_the_arm_can_take(robot):
+    reach = ReachMap.build(robot, samples=50_000)
+    rng = np.random.default_rng(1)  # other configurations than the map's own samples
+    q = np.zeros((3000, 9))
+    q[:, 3:] = rng.uniform(robot.arm_lower, robot.arm_upper, (3000, 6))
+    T = K.tool_pose(robot, q)
+    mount = np.asarray(robot.spec["mount"]["xyz_m"])
+    r = np.hypot(T[:, 0, 3] - mount[0], T[:, 1, 3] - mount[1])
+    ring = (r > 0.25) & (r < 0.6)
+    assert ring.sum() > 500
+    assert all(reach.reachable(Ti) for Ti in T[ring])
+    # far above the arm, or below the floor, nothing is reachable
+    for z in (1.6, -0.2):
+        Tz = np.eye(4)
+        Tz[2, 3] = z
+        assert not reach.reachable(Tz)
+        assert not reach.height_reachable(z, (0.0, 0.9))
+    # pointing further down costs height (the Z1 reaches ~1.08 m with a level tool)
+    assert reach.max_height(0.0) > reach.max_height(0.6) > reach.max_height(0.9)
+    assert 0.9 < reach.max_height(0.3) < 1.25
+
+
+def test_drive_directions_fix_each_segment_but_the_cusps():
+    # forward 5 segments, then reverse 4: the segments on either side of the cusp are free
+    x = np.concatenate([np.arange(6) * 0.2, 1.0 - np.arange(1, 5) * 0.2])
+    knots = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    d = TrajectoryNLP.drive_directions(knots)
+    assert d.tolist() == [1, 1, 1, 1, 0, 0, -1, -1, -1]
+
+
+def test_converged_plans_keep_the_guess_drive_direction(planner, solved):
+    for task, plan in solved:
+        if plan.guess is None:
+            continue
+        d = TrajectoryNLP.drive_directions(plan.guess[:, :3])
+        s = TrajectoryNLP.base_controls(plan.q[:, :3])[:, 0]
+        assert (s[d > 0] >= -1e-4).all() and (s[d < 0] <= 1e-4).all()
