@@ -17,7 +17,7 @@ import numpy as np
 
 from planner.backend.nlp import SolveResult, TrajectoryNLP
 from planner.config import PlannerConfig
-from planner.frontend.hybrid_astar import APPROACH_CLEARANCE_M, APPROACH_LENGTHS_M, FloorField, Footprint, approach_segment, hybrid_astar
+from planner.frontend.hybrid_astar import APPROACH_CLEARANCE_M, FloorField, Footprint, approach_segment, hybrid_astar
 from planner.frontend.ik import WholeBodyIK
 from planner.frontend.reach import ReachMap
 from planner.quality import Checker, self_collision
@@ -216,7 +216,7 @@ class ExpertPlanner:
         # the base path ends on the goal's approach pre-pose, short of the IK's base pose: the
         # optimizer then finds its own goal configuration. Guesses ending on the IK
         # configuration (its spheres may press 3 cm into the ESDF) took 4x the iterations
-        _, pre = approach_segment(self._field, self.footprint, np.asarray(q_goal[:3], float), APPROACH_LENGTHS_M)
+        _, pre = approach_segment(self._field, self.footprint, np.asarray(q_goal[:3], float))
         res = hybrid_astar(self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
                            max_expansions=self.cfg.astar_max_expansions, heuristic_weight=self.cfg.astar_heuristic_weight,
                            switch_penalty=self.cfg.astar_switch_penalty, shot_every=self.cfg.astar_shot_every)  # fmt: skip

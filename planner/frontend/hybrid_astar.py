@@ -5,7 +5,9 @@ lateral slip, so a turn-in-place or grid-staircase guess starts the optimizer fa
 feasible trajectory. Motion primitives here are arcs of curvature {-kappa_max, -kappa_max/2,
 0, +kappa_max/2, +kappa_max}, driven forward or in reverse, so the guess already satisfies
 the nonholonomic model. The heuristic is an obstacle-aware 2-D Dijkstra distance from the
-goal (computed once per query), which keeps expansions in the low hundreds in rooms.
+goal (computed once per query), which keeps expansions in the low hundreds in rooms, and
+analytic expansions (cusp-free Dubins shots to the goal, ``planner.frontend.dubins``) end
+most searches within a few expansions.
 
 The footprint test uses a 2-D Euclidean distance field of the floor's obstacles and three
 discs along the base's long axis that together cover the Tracer box.
@@ -167,11 +169,12 @@ def hybrid_astar(
 ) -> AStarResult:
     """Plan a forward/reverse arc path from ``start`` to ``goal`` (each [x, y, theta]).
 
-    ``switch_penalty`` (m) is charged per change of drive direction (a cusp). Every
-    ``shot_every`` expansions the search tries an analytic expansion: a Dubins path to the
-    goal itself, forward or backward, checked every ``shot_step`` m; the first collision-free
-    one not much longer than the obstacle-aware distance ends the search at the goal pose
-    exactly (0 disables it)."""
+    ``switch_penalty`` (m) is charged per change of drive direction (a cusp). At the first
+    expansion, and every ``shot_every`` expansions within ``SHOT_RANGE_M`` of the goal, the
+    search tries an analytic expansion: a Dubins path to the goal itself, forward or
+    backward, checked every ``shot_step`` m; the first collision-free one whose cost is within
+    one turn-around of the obstacle-aware distance ends the search on the goal pose exactly
+    (``shot_every = 0`` disables them)."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
     if footprint.clearance(field, *start) < 0:
         return AStarResult(None, 0, "start_blocked")
@@ -250,8 +253,7 @@ def hybrid_astar(
                 chain.append(nodes[idx][0])
                 idx = nodes[idx][1]
             path = np.array(chain[::-1])
-            if tail is not None:
-                tail = tail.copy()
+            if tail is not None:  # a fresh array from DubinsPath.sample
                 tail[:, 2] += np.round((path[-1, 2] - tail[0, 2]) / (2 * math.pi)) * 2 * math.pi
                 path = np.vstack([path, tail[1:]])
             path[:, 2] = np.unwrap(path[:, 2])
