@@ -90,8 +90,8 @@ class PlannerConfig:
     # pull of the IK's base toward its seed pose (per m^2). Seeds stand on free floor facing
     # the target; with only the 1e-3 regularization every seed slid to the same base pose,
     # often under a table top, which the front end's footprint test then refused (167 of 399
-    # IK solves in 60 sampled tasks). With 1.0: 213 solves for the same 60 tasks, task
-    # sampling 0.33 -> 0.11 s per kept task
+    # IK solves in 60 sampled tasks). With 1.0: 213 solves for the same 60 kept tasks, task
+    # sampling 0.25 -> 0.11 s per kept task (the reachability map on in both)
     ik_base_weight: float = 1.0
     # arm-arm self-collision pairs kept in the optimizer: those involving the distal bodies
     # (the wrist and gripper are what folds back onto the shoulder); labels check all pairs

@@ -145,14 +145,13 @@ class ExpertPlanner:
             pts = region.sample(8, rng, cfg.target_height_m)
             stands = np.zeros((0, 3))
             pitches = approach_pitch_range(region)
-            for p in pts:
-                if not self.reach.height_reachable(p[2], pitches):
-                    continue
+            in_reach = [p for p in pts if self.reach.height_reachable(p[2], pitches)]
+            for p in in_reach:
                 stands = self.ik.base_poses_near(self._free_pose, p, rng, n=8)
                 if len(stands):
                     break
             if len(stands) == 0:
-                rej.add("no_base_pose_near_target" if any(self.reach.height_reachable(z, pitches) for z in pts[:, 2]) else "target_out_of_reach")
+                rej.add("no_base_pose_near_target" if in_reach else "target_out_of_reach")
                 continue
             b = stands[rng.integers(len(stands))]
             mount = b[:2] + np.array([[math.cos(b[2]), -math.sin(b[2])], [math.sin(b[2]), math.cos(b[2])]]) @ np.asarray(self.robot.spec["mount"]["xyz_m"][:2])

@@ -113,6 +113,7 @@ class TrajectoryNLP:
         self.ubg = np.concatenate([np.zeros(n1), np.full(n1, 1e-8), np.full(n1, 1.0), np.full(n1, 1.0), np.full(6 * n1, 1.0), [1.0]])
         self.lbx = np.concatenate([np.full(3 * n1, -1e19), np.tile(robot.arm_lower, n1)])
         self.ubx = np.concatenate([np.full(3 * n1, 1e19), np.tile(robot.arm_upper, n1)])
+        self._speed_rows = slice(2 * n1, 3 * n1)  # the normalized arc lengths s_i / (v dt) in g
 
     def _make_problem(self, esdf_fns: dict) -> dict:
         """The MX problem. Per-configuration pieces (FK, self-collision) are small SX functions
@@ -266,13 +267,12 @@ class TrajectoryNLP:
         uniformly in base arc length (Appendix C), where a cusp the optimizer adds (a few
         centimetres of reverse to tighten a turn) is a kink: it made most of the chunks'
         curvature, slip and non_smooth defects."""
-        n1 = self.cfg.knots - 1
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
         if not self.cfg.keep_drive_direction:
             return lbg, ubg
         d = self.drive_directions(np.asarray(guess, float)[:, :3])
-        lbg[2 * n1 : 3 * n1][d > 0] = 0.0
-        ubg[2 * n1 : 3 * n1][d < 0] = 0.0
+        lbg[self._speed_rows][d > 0] = 0.0
+        ubg[self._speed_rows][d < 0] = 0.0
         return lbg, ubg
 
     def guess_to_x(self, guess: np.ndarray) -> np.ndarray:

@@ -67,10 +67,11 @@ class WholeBodyIK:
         self_terms = SelfCollisionTerms(robot, cfg)
         J_self = ca.sum1(self_terms(sph, q)) / max(self_terms.count, 1)
         d2 = ca.sumsqr(gp - goal) / G
-        J_reg = ca.sumsqr(q[3:] - seed[3:]) / 6 + ca.sumsqr(q[:2] - seed[:2]) / 2
+        J_arm_reg = ca.sumsqr(q[3:] - seed[3:]) / 6
+        J_base = ca.sumsqr(q[:2] - seed[:2])  # pull to the seed's base pose (cfg.ik_base_weight)
         p = ca.vertcat(ca.reshape(goal, -1, 1), seed)
         sph_fn = ca.Function("ik_spheres", [q, p], [sph])
-        rest = ca.Function("ik_rest", [q, p], [1e4 * d2 + 50.0 * J_self + 1e-3 * J_reg + cfg.ik_base_weight * ca.sumsqr(q[:2] - seed[:2])])
+        rest = ca.Function("ik_rest", [q, p], [1e4 * d2 + 50.0 * J_self + 1e-3 * J_arm_reg + (0.5e-3 + cfg.ik_base_weight) * J_base])
         d_sym = ca.SX.sym("d", 1, S)
         obst = ca.Function("ik_obst", [d_sym], [ca.sum2(C.collision_penalty(d_sym - ca.DM(robot.spheres.radius).T)) / S])
         qm, pm = ca.MX.sym("q", 9), ca.MX.sym("p", p.shape[0])

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
@@ -58,48 +59,28 @@ class ReachMap:
         nz = int(math.ceil((float(z.max()) - z0) / dz)) + 1 + 2 * dilate
         n_p = int(math.ceil(math.pi / dp)) + 1
         grid = np.zeros((nz, n_p), bool)
-        iz = ((z - z0) / dz).astype(int)
-        ip = ((p + math.pi / 2) / dp).astype(int)
-        grid[iz, np.clip(ip, 0, n_p - 1)] = True
-        out = grid.copy()
-        for a in range(-dilate, dilate + 1):
-            for b in range(-dilate, dilate + 1):
-                out |= np.roll(np.roll(grid, a, axis=0), b, axis=1) & _shift_valid(grid.shape, a, b)
-        return cls(z0, dz, dp, out)
+        grid[((z - z0) / dz).astype(int), np.clip(((p + math.pi / 2) / dp).astype(int), 0, n_p - 1)] = True
+        grid = binary_dilation(grid, structure=np.ones((2 * dilate + 1, 2 * dilate + 1), bool))
+        return cls(z0, dz, dp, grid)
+
+    def _pitch_index(self, pitch: float) -> int:
+        return int((float(pitch) + math.pi / 2) // self.dp)
 
     def reachable(self, tool_T: np.ndarray) -> bool:
         """Whether some arm configuration can put the tool at this height and pitch."""
         T = np.asarray(tool_T, float)
-        iz = int((T[2, 3] - self.z0) // self.dz)
-        ip = int((float(approach_pitch(T)) + math.pi / 2) // self.dp)
-        if not (0 <= iz < self.grid.shape[0] and 0 <= ip < self.grid.shape[1]):
-            return False
-        return bool(self.grid[iz, ip])
+        pitch = float(approach_pitch(T))
+        return self.height_reachable(T[2, 3], (pitch, pitch))
 
     def height_reachable(self, z: float, pitch_range: tuple[float, float]) -> bool:
         """Whether a tool at height ``z`` is reachable with some pitch in ``pitch_range``."""
         iz = int((float(z) - self.z0) // self.dz)
         if not 0 <= iz < self.grid.shape[0]:
             return False
-        lo, hi = (int((p + math.pi / 2) // self.dp) for p in pitch_range)
+        lo, hi = (self._pitch_index(p) for p in pitch_range)
         return bool(self.grid[iz, max(lo, 0) : hi + 1].any())
 
     def max_height(self, pitch: float) -> float:
         """Highest reachable tool height (m) at an approach pitch (rad): for reports and tests."""
-        ip = int((pitch + math.pi / 2) // self.dp)
-        rows = np.nonzero(self.grid[:, ip])[0]
+        rows = np.nonzero(self.grid[:, self._pitch_index(pitch)])[0]
         return float(self.z0 + (rows.max() + 1) * self.dz) if len(rows) else -math.inf
-
-
-def _shift_valid(shape: tuple[int, int], a: int, b: int) -> np.ndarray:
-    """Mask of the cells that a ``np.roll`` by (a, b) filled from inside the grid (no wrap)."""
-    m = np.ones(shape, bool)
-    if a > 0:
-        m[:a] = False
-    elif a < 0:
-        m[a:] = False
-    if b > 0:
-        m[:, :b] = False
-    elif b < 0:
-        m[:, b:] = False
-    return m

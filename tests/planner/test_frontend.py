@@ -19,10 +19,25 @@ def _wrap(a):
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+def _euler(path, h=5e-3):
+    """The path's end pose by small unicycle steps from its word and segment lengths
+    (independent of the closed-form arcs ``DubinsPath`` integrates with)."""
+    x, y, th = path.start
+    if path.reverse:
+        th += math.pi
+    for seg, L in zip(path.word, path.lengths):
+        k = {"L": 1.0, "S": 0.0, "R": -1.0}[seg] / path.radius
+        n = max(int(round(L / h)), 1)
+        for _ in range(n):
+            th_mid = th + 0.5 * k * L / n
+            x, y, th = x + L / n * math.cos(th_mid), y + L / n * math.sin(th_mid), th + k * L / n
+    return np.array([x, y, th])
+
+
 def test_dubins_paths_land_on_the_goal_within_the_curvature_bound():
     rng = np.random.default_rng(0)
     words = set()
-    for _ in range(300):
+    for i in range(300):
         s = rng.uniform([-3, -3, -np.pi], [3, 3, np.pi])
         g = rng.uniform([-3, -3, -np.pi], [3, 3, np.pi])
         paths = dubins_paths(s, g, R)
@@ -37,6 +52,8 @@ def test_dubins_paths_land_on_the_goal_within_the_curvature_bound():
             ds = np.hypot(*np.diff(q[:, :2], axis=0).T)
             assert (np.abs(np.diff(q[:, 2])) <= 1.01 * ds / R + 1e-9).all()
             assert p.length >= math.hypot(*(g[:2] - s[:2])) - 1e-9
+            if i < 40:  # small-step integration is slow: every word of the first 40 pairs
+                assert np.abs(_euler(p)[:2] - g[:2]).max() < 2e-3
     assert words == {"LSL", "RSR", "LSR", "RSL", "RLR", "LRL"}
 
 
