@@ -33,6 +33,18 @@ from datagen.generate.worker import run_unit
 
 MAX_BREAKS_PER_UNIT = 3
 
+# One BLAS/OpenMP thread per worker: the workers already fill the cores, and OpenBLAS's
+# own threads (2 per process here) spin against the other workers' solves. Measured on
+# the 2-core VM, paper scale 0.1: 7,310 -> 8,202 trajectories/h, planning 56.7 -> 44.2 s
+# and system time 13.4 -> 2.8 s. A value the user has set is kept.
+WORKER_THREAD_ENV = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                                       "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS")}
+
+
+def worker_env() -> dict[str, str]:
+    """The thread limits workers start with (the user's own settings win)."""
+    return {k: os.environ.get(k, v) for k, v in WORKER_THREAD_ENV.items()}
+
 
 def n_workers(requested: int) -> int:
     """``0`` means all cores this process may use."""
@@ -61,6 +73,10 @@ class PoolExecutor:
         self._breaks: dict[str, int] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
+        # spawn children copy os.environ when they start (lazily, at submits), and they
+        # load numpy before any initializer could run: the limits go into the driver's
+        # environment, which only does I/O and the final statistics.
+        os.environ.update(worker_env())
         return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
 
     @property
@@ -139,7 +155,8 @@ class RayExecutor:
         self.ray = ray
         if not ray.is_initialized():
             repo = str(Path(__file__).resolve().parents[2])
-            env = {"env_vars": {"PYTHONPATH": os.pathsep.join(x for x in (repo, os.environ.get("PYTHONPATH", "")) if x)}}
+            env = {"env_vars": {"PYTHONPATH": os.pathsep.join(x for x in (repo, os.environ.get("PYTHONPATH", "")) if x),
+                                **worker_env()}}
             if address:
                 ray.init(address=address, runtime_env=env, log_to_driver=False)
             else:

@@ -178,3 +178,19 @@ def test_stream_batches_shrink_to_what_the_quota_needs():
     assert stream_batch_size(cfg, 300) == cfg.batch_size
     assert stream_batch_size(cfg, 1) == 2  # one row at the expected yield of 0.6
     assert stream_batch_size(cfg, 0) == 1
+
+
+def test_pool_workers_run_single_threaded_blas_unless_the_user_says_otherwise(tmp_path, monkeypatch):
+    from datagen.generate.executors import WORKER_THREAD_ENV, PoolExecutor
+
+    for k in WORKER_THREAD_ENV:
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's choice is kept
+    ex = PoolExecutor(load_pipeline("tiny"), tmp_path / "scenes", tmp_path / "inflight", workers=1)
+    try:
+        # what a spawned worker sees
+        child = {k: ex._pool.submit(os.getenv, k).result(timeout=120) for k in WORKER_THREAD_ENV}
+    finally:
+        ex.close()
+    assert child["OPENBLAS_NUM_THREADS"] == child["OMP_NUM_THREADS"] == "1"
+    assert child["MKL_NUM_THREADS"] == "3"
