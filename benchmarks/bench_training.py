@@ -50,7 +50,7 @@ def main() -> None:
     torch.manual_seed(0)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, N = {sum(N_POINTS)} points")
     for name in ("cpu_small", "paper"):
-        cfg = load_config(f"pipelines/training/{name}.toml")
+        cfg = load_config(name)
         flow = FlowPolicy(cfg.model, torch.zeros(9), torch.ones(9))
         n_par = sum(p.numel() for p in flow.parameters()) / 1e6
         one = make_batch(1, N_POINTS, seed=1)

@@ -21,9 +21,10 @@ import tempfile
 from pathlib import Path
 
 from datagen.errors import DatagenError
+from datagen.resources import resource_dir
 
 #: Folder of the format definition files (data files, not a Python package).
-SCHEMA_DIR = Path(__file__).resolve().parents[2] / "datasets" / "schema"
+SCHEMA_DIR = resource_dir("datasets/schema")
 FORMAT_VERSION = (SCHEMA_DIR / "VERSION").read_text().strip()
 
 MANIFEST_PATH = "manifest.json"

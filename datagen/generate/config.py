@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from datagen.errors import DatagenError
+from datagen.resources import resource_dir
 
-PIPELINES_DIR = Path(__file__).resolve().parents[2] / "pipelines"
+PIPELINES_DIR = resource_dir("pipelines")
 #: Candidate-task streams and the split each feeds. ``rl_sub`` are relaxed-mode plans.
 STREAMS = ("il", "rl_high", "rl_sub", "seen", "unseen")
 STREAM_SPLIT = {"il": "il", "rl_high": "rl", "rl_sub": "rl", "seen": "seen", "unseen": "unseen"}
@@ -211,7 +212,7 @@ class Pipeline:
 def load_pipeline(path_or_name: str | Path) -> Pipeline:
     """Read a pipeline TOML (a path, or a name under ``pipelines/``: ``tiny``, ``paper``)."""
     p = Path(path_or_name)
-    if not p.suffix and not p.exists():
+    if not p.suffix and not p.is_file():  # a name; a folder called "tiny" in the cwd is not a config
         p = PIPELINES_DIR / f"{p.name}.toml"
     try:
         data = tomllib.loads(p.read_text())

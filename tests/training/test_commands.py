@@ -92,3 +92,14 @@ def test_pretrain_then_posttrain_through_the_loader(tiny_ds, tmp_path, capsys):
     assert main(["posttrain", str(tiny_ds), "--flow", str(tmp_path / "flow.pt"), "--method", "rlmm_flow", "iql",
                  "--out", str(tmp_path), "--config", cfg, "--no-progress"]) == 0
     assert (tmp_path / "rlmm_flow.pt").is_file() and (tmp_path / "eval_curves.png").is_file()
+
+
+def test_configs_load_by_name_from_any_directory(tmp_path, monkeypatch, capsys):
+    from training.configs import load_config
+
+    monkeypatch.chdir(tmp_path)  # the default `--config cpu_small` used to be a cwd-relative path
+    (tmp_path / "cpu_small").mkdir()  # a folder of that name is not a config
+    assert load_config("cpu_small").pretrain.batch_size == 16
+    assert load_config("paper").pretrain.batch_size == 256  # Appendix C
+    assert main(["pretrain", str(tmp_path), "--config", "nope", "--out", str(tmp_path / "run")]) == 2
+    assert "named configs: ['cpu_small', 'paper']" in capsys.readouterr().err

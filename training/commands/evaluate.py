@@ -13,7 +13,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset directory")
     p.add_argument("checkpoints", nargs="+", help="flow.pt and / or post-training checkpoints")
     p.add_argument("--scenes", default=None, help="scene store directory (default: <dataset>/scenes)")
-    p.add_argument("--config", default="pipelines/training/cpu_small.toml", help="[evaluate] settings")
+    p.add_argument("--config", default="cpu_small", help="[evaluate] settings: a TOML path or a name under pipelines/training/")
     p.add_argument("--out", required=True, help="writes results.md and results.csv here")
     p.add_argument("--max-tasks", type=int, default=None, help="override evaluate.max_tasks")
 

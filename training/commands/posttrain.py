@@ -16,7 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--flow", required=True, help="pretrained flow checkpoint (flow.pt)")
     p.add_argument("--method", nargs="+", default=["rlmm_flow"], choices=sorted(METHODS) + ["all"],
                    help="method(s) to run; 'all' runs the six of the paper's table")
-    p.add_argument("--config", default="pipelines/training/cpu_small.toml")
+    p.add_argument("--config", default="cpu_small", help="run configuration: a TOML path or a name under pipelines/training/ (cpu_small, paper)")
     p.add_argument("--out", required=True, help="run directory: <out>/<method>.pt, eval curve CSV/PNG")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--total-updates", type=int, default=None, help="override posttrain.total_updates")

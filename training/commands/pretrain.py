@@ -11,7 +11,7 @@ HELP = "pretrain the point-cloud flow policy on the il split"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset directory (manifest.json, stats.json, shards)")
-    p.add_argument("--config", default="pipelines/training/cpu_small.toml", help="run configuration TOML")
+    p.add_argument("--config", default="cpu_small", help="run configuration: a TOML path or a name under pipelines/training/ (cpu_small, paper)")
     p.add_argument("--out", required=True, help="run directory; the checkpoint is <out>/flow.pt")
     p.add_argument("--resume", action="store_true", help="continue from <out>/flow.pt")
     p.add_argument("--max-steps", type=int, default=None, help="override pretrain.max_steps")

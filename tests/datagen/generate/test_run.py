@@ -194,3 +194,11 @@ def test_pool_workers_run_single_threaded_blas_unless_the_user_says_otherwise(tm
         ex.close()
     assert child["OPENBLAS_NUM_THREADS"] == child["OMP_NUM_THREADS"] == "1"
     assert child["MKL_NUM_THREADS"] == "3"
+
+
+def test_pipeline_names_resolve_from_any_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny").mkdir()  # e.g. a dataset folder called tiny: not the config
+    assert load_pipeline("tiny").name == "tiny"
+    with pytest.raises(DatagenError, match="pipelines here"):
+        load_pipeline("nope")
