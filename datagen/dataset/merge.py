@@ -1,7 +1,8 @@
 """``datagen merge``: one dataset from several compatible ones.
 
 Nothing is averaged from the inputs' statistics: the shards are copied (renumbered, and
-re-keyed if ids collide), then the merged dataset is finished by the same code as a
+re-keyed if ids collide; inputs that share a task, the same scene, start and target, are
+refused, since re-keying would hide the duplicate), then the merged dataset is finished by the same code as a
 generated one, so statistics, counts and the reward normalization over the merged ``rl``
 split are recomputed exactly from the rows. The output appears atomically (built beside
 it, then renamed).
@@ -25,6 +26,8 @@ from datagen.dataset.writer import WriteOptions, write_parquet
 from datagen.errors import DatagenError
 
 ID_COLUMNS = ("episode_id", "task_id")
+#: What makes two rows the same task, whatever their ids: the scene, the start, the target.
+TASK_COLUMNS = ("start_q", "target_pos", "target_quat_wxyz")
 
 
 def _check_compatible(manifests: list[dict], paths: list[Path]) -> None:
@@ -66,6 +69,16 @@ def _needs_rekey(paths: list[Path], manifests: list[dict]) -> bool:
         for c in ID_COLUMNS:
             seen[c] |= mine[c]
     return False
+
+
+def _task_keys(t: pa.Table) -> list[bytes]:
+    """One key per row from its scene id and its start and target values (bit-exact)."""
+    import numpy as np
+
+    cols = [np.asarray(t.column(c).combine_chunks().flatten(), dtype=np.float64).reshape(t.num_rows, -1)
+            for c in TASK_COLUMNS]
+    vals = np.concatenate(cols, axis=1)
+    return [sid.encode() + b"|" + row.tobytes() for sid, row in zip(t.column("scene_id").to_pylist(), vals)]
 
 
 def _copy_mcap(src: Path, dst: Path, shard: str, prefix: str) -> None:
@@ -122,11 +135,19 @@ def merge(inputs: list[str | Path], out: str | Path) -> dict:
         ids: dict[str, list] = {s: [] for s in SPLITS}
         tasks: dict[str, set] = {s: set() for s in SPLITS}
         scene_use: dict[str, set] = {s: set() for s in SPLITS}
+        owner: dict[bytes, tuple[int, str, str]] = {}  # task key -> (input, split, task id)
         for j, (p, m) in enumerate(zip(paths, manifests)):
             prefix = f"d{j}:" if rekey else ""
             for split in SPLITS:
                 for s in m["splits"].get(split, {}).get("shards", []):
                     t = read_table(p / s["parquet"])
+                    for key, tid in zip(_task_keys(t), t.column("task_id").to_pylist()):
+                        first = owner.setdefault(key, (j, split, tid))
+                        if first[0] != j:  # re-keying would hide it: the same task twice
+                            raise DatagenError(
+                                f"{p}: task {tid} ({split}) is {paths[first[0]]}'s task {first[2]} ({first[1]}): "
+                                "the same scene, start and target. The inputs were probably generated with the "
+                                "same seed; regenerate one with another --seed")
                     if prefix:
                         for c in ID_COLUMNS:
                             i = t.schema.get_field_index(c)

@@ -52,6 +52,14 @@ def _same_ids_copy(base):
     return base / "A2"
 
 
+def test_merge_refuses_the_same_tasks_twice(pair, tmp_path, capsys):
+    """Two runs with the same seed share tasks; re-keying their ids would hide the duplicates."""
+    base, _, _ = pair
+    assert main(["merge", str(base / "A"), str(base / "A"), "--out", str(tmp_path / "C")]) == 2
+    assert "the same scene, start and target" in capsys.readouterr().err
+    assert not (tmp_path / "C").exists() and not list(tmp_path.glob(".C*"))
+
+
 def test_merge_rejects_other_robot(pair, tmp_path):
     base, _, _ = pair
     import shutil
