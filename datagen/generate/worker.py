@@ -8,7 +8,7 @@ Ray workers on other machines, which need no shared filesystem (a scene missing 
 the local store is regenerated from its seed, which gives the same scene).
 
 Per-task timeouts: a soft one (``SIGALRM``) interrupts the Python parts (task sampling,
-front end, labelling) and is recorded as status ``timeout``; IPOPT's own
+front end, labelling; not the per-worker and per-scene setup, which runs before them) and is recorded as status ``timeout``; IPOPT's own
 ``max_cpu_time`` bounds the solves. A hard watchdog ends the process if a task runs
 twice its timeout plus 10 s (a hang inside C code); the pool executor then re-runs the
 unit with that candidate recorded as ``timeout`` (it knows which from the unit's
@@ -201,6 +201,12 @@ def run_unit(pipeline: Pipeline, scene_store: str | None, unit: Unit, skip: tupl
     ctx = context(pipeline, scene_store)
     cfg = ctx.cfg
     timings: Counter = Counter()
+    # One-time setup (the scene, its fcl world, the robot's fcl hulls: ~2 s here, 25 s on a
+    # loaded machine) runs before the per-task deadlines: inside them it timed out the
+    # first candidates of a fresh worker under load, so rows depended on machine load.
+    t0 = time.perf_counter()
+    ctx.checker(ctx.scene(unit.scene))
+    timings["scenes"] += time.perf_counter() - t0
     records, rows, kept = [], [], []
     for i in range(unit.start, unit.start + unit.count):
         if i in skip:

@@ -202,3 +202,14 @@ def test_pipeline_names_resolve_from_any_directory(tmp_path, monkeypatch):
     assert load_pipeline("tiny").name == "tiny"
     with pytest.raises(DatagenError, match="pipelines here"):
         load_pipeline("nope")
+
+
+def test_one_time_setup_is_not_charged_to_the_first_task(tmp_path):
+    """A fresh worker builds the robot's fcl hulls (~2 s) and each scene's world once; under
+    a per-task timeout shorter than that, the first candidates used to time out, so the rows
+    depended on the machine's load."""
+    p = tmp_path / "short-timeout.toml"
+    p.write_text(SYNTH.format(workers=1, executor="pool").replace("[generate]\n", "[generate]\ntask_timeout_s = 0.5\n"))
+    rep = generate(load_pipeline(p), tmp_path / "ds", progress=False)
+    assert "timeout" not in rep.status, rep.status
+    assert rep.stage_s["scenes"] > 0.5  # the setup ran, outside the deadlines
