@@ -131,19 +131,24 @@ class _House:
 
 
 MAX_ATTEMPTS = 8
+MIN_REGIONS = 1  # reachable target regions a scene must have (tasks are sampled on them)
 
 
 def generate(seed: int, cfg: ProceduralConfig | None = None) -> Scene:
     """The procedural scene of ``seed`` (same seed, same scene, byte for byte).
 
-    A layout whose free floor covers less than ``min_free_fraction`` of the rooms is
-    redrawn from the next attempt's stream (still a function of the seed alone)."""
+    A layout whose free floor covers less than ``min_free_fraction`` of the rooms, or
+    with no reachable target region (no furniture placed: no task can be sampled, so a
+    dataset run would come up a whole scene's quota short; seeds 26 and 55 of the first 60
+    drew such layouts), is redrawn from the next attempt's stream (still a function of the
+    seed alone; every other seed keeps its first layout)."""
     cfg = cfg or ProceduralConfig()
     for attempt in range(MAX_ATTEMPTS):
         scene, fraction = _generate_once(int(seed), attempt, cfg)
-        if fraction >= cfg.min_free_fraction:
+        if fraction >= cfg.min_free_fraction and len(scene.regions) >= MIN_REGIONS:
             return scene
-    raise DatagenError(f"seed {seed}: no layout with free floor >= {cfg.min_free_fraction:.0%} of the rooms in {MAX_ATTEMPTS} attempts")
+    raise DatagenError(f"seed {seed}: no layout with free floor >= {cfg.min_free_fraction:.0%} of the rooms and "
+                       f">= {MIN_REGIONS} reachable target region(s) in {MAX_ATTEMPTS} attempts")
 
 
 def _generate_once(seed: int, attempt: int, cfg: ProceduralConfig) -> tuple[Scene, float]:

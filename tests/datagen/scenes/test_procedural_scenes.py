@@ -90,3 +90,11 @@ def test_config_checks_itself():
         ProceduralConfig(door_width_m=(0.5, 0.6))
     with pytest.raises(DatagenError, match="unknown keys"):
         ProceduralConfig.from_dict({"widht_m": [7, 9]})
+
+
+def test_a_layout_without_target_regions_is_redrawn():
+    """Seed 26's first layout placed no furniture: no task could be sampled there, and a paper
+    run came up that scene's whole quota short. It is redrawn; other seeds keep attempt 0."""
+    sc = generate(26)
+    assert sc.regions and sc.furniture and sc.params["attempt"] >= 1
+    assert generate(0).params["attempt"] == 0
