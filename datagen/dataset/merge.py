@@ -2,8 +2,8 @@
 
 Nothing is averaged from the inputs' statistics: the shards are copied (renumbered, and
 re-keyed if ids collide; inputs that share a task, the same scene, start and target, are
-refused, since re-keying would hide the duplicate), then the merged dataset is finished by the same code as a
-generated one, so statistics, counts and the reward normalization over the merged ``rl``
+refused, since re-keying would hide the duplicate), then the merged dataset is finished
+by the same code as a generated one, so statistics, counts and the reward normalization over the merged ``rl``
 split are recomputed exactly from the rows. The output appears atomically (built beside
 it, then renamed).
 """

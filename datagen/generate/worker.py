@@ -8,8 +8,8 @@ Ray workers on other machines, which need no shared filesystem (a scene missing 
 the local store is regenerated from its seed, which gives the same scene).
 
 Per-task timeouts: a soft one (``SIGALRM``) interrupts the Python parts (task sampling,
-front end, labelling; not the per-worker and per-scene setup, which runs before them) and is recorded as status ``timeout``; IPOPT's own
-``max_cpu_time`` bounds the solves. A hard watchdog ends the process if a task runs
+front end, labelling; not the per-worker and per-scene setup, which runs before them)
+and is recorded as status ``timeout``; IPOPT's own ``max_cpu_time`` bounds the solves. A hard watchdog ends the process if a task runs
 twice its timeout plus 10 s (a hang inside C code); the pool executor then re-runs the
 unit with that candidate recorded as ``timeout`` (it knows which from the unit's
 in-flight marker).
