@@ -8,7 +8,7 @@ Stage seconds are worker CPU-seconds (tasks, planning, validation, observations,
 staging) plus driver seconds (scenes, commits, shards, finalize); shares are of their sum.
 Scenes differ: proc-0 and proc-2 (``--scenes 2``) yield 0.83 / 0.76 qualifying candidates
 against 0.58 over the paper's 30 (BENCHMARKS.md, "The paper run itself"), so a 2-scene
-rate overstates a paper run's by about 1.3-1.45x; use more scenes for a representative figure.
+rate overstates a paper run's by about 1.25-1.45x; use more scenes for a representative figure.
 The paper-scale estimate divides the paper's 19,800 trajectories by the measured rate
 (scene generation of 60 scenes added at the measured seconds per scene).
 """

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from datagen.resources import resource_dir
+from datagen.resources import named_toml, resource_dir
 from training.errors import ConfigError
 
 HORIZON = 50  # H, waypoints per chunk (Appendix C)
@@ -193,20 +193,15 @@ def _build(cls: type, d: dict[str, Any], where: str) -> Any:
     return cls(**kwargs)
 
 
-def config_path(path_or_name: str | Path) -> Path:
-    """A TOML path, or a name under ``pipelines/training/`` (``cpu_small``, ``paper``)."""
-    p = Path(path_or_name)
-    if p.is_file() or p.suffix:
-        return p
-    return resource_dir("pipelines") / "training" / f"{p.name}.toml"
+TRAINING_CONFIGS_DIR = resource_dir("pipelines") / "training"
 
 
 def load_config(path: str | Path) -> TrainingConfig:
     """Read a TOML run configuration (a path or a name); unknown sections or keys raise
     ``ConfigError``."""
-    path = config_path(path)
+    path = named_toml(path, TRAINING_CONFIGS_DIR)
     if not path.is_file():
-        have = sorted(x.stem for x in (resource_dir("pipelines") / "training").glob("*.toml"))
+        have = sorted(x.stem for x in TRAINING_CONFIGS_DIR.glob("*.toml"))
         raise ConfigError(f"config file not found: {path} (named configs: {have})")
     try:
         data = tomllib.loads(path.read_text())

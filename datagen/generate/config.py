@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from datagen.errors import DatagenError
-from datagen.resources import resource_dir
+from datagen.resources import named_toml, resource_dir
 
 PIPELINES_DIR = resource_dir("pipelines")
 #: Candidate-task streams and the split each feeds. ``rl_sub`` are relaxed-mode plans.
@@ -211,9 +211,7 @@ class Pipeline:
 
 def load_pipeline(path_or_name: str | Path) -> Pipeline:
     """Read a pipeline TOML (a path, or a name under ``pipelines/``: ``tiny``, ``paper``)."""
-    p = Path(path_or_name)
-    if not p.suffix and not p.is_file():  # a name; a folder called "tiny" in the cwd is not a config
-        p = PIPELINES_DIR / f"{p.name}.toml"
+    p = named_toml(path_or_name, PIPELINES_DIR)
     try:
         data = tomllib.loads(p.read_text())
     except FileNotFoundError:
