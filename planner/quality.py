@@ -30,12 +30,20 @@ SLIP_TOL = 0.01  # lateral-slip ratio (eq. slip_reward's summand) allowed per se
 KAPPA_TOL = 0.05  # curvature above kappa_max + this (1/m) violates the turning radius
 MIN_SEGMENT_M = 1e-3  # slip and curvature are judged on segments that actually move
 JOINT_TOL_RAD = 1e-6
-#: "non_smooth" defect: max per-step squared second difference of any collision sphere
-#: above this (m^2): a 10 cm kink between consecutive 50-waypoint chunk steps. Measured on
-#: chunks of 20 benchmark plans (docs/DECISIONS.md): smooth ones reach 1-6 cm (the gripper
-#: of an unfolding arm curves at ~0.4 m radius while moving ~0.15 m per step), kinked
-#: ones 19-26 cm.
-NON_SMOOTH_MAX_DD2 = 1e-2
+#: "non_smooth" defect (a kink): some collision sphere's second difference between
+#: consecutive chunk waypoints is at least NON_SMOOTH_MIN_M long *and* at least KINK_RATIO
+#: of that sphere's step there (the larger of its two steps, floored at KINK_MIN_STEP_M).
+#: The ratio is how far the sphere's velocity turns or changes speed in one step, whatever
+#: the path's length: on a rigid base turn every sphere's velocity turns by kappa * step
+#: (0.4 at kappa_max and 0.2 m steps), a reversal gives 2, and an arm motion compressed
+#: into one step ~1. A bare 10 cm threshold (the rule until 2026-12) flagged smooth
+#: kappa_max turns of long paths, whose 50 waypoints lie 0.2-0.3 m apart: on 115 plans of
+#: the six lowest-yield training scenes, 21 cusp-free plans were flagged, 8 of them at
+#: ratios of 0.36-0.51 (6 with no other defect); every flagged chunk of a cusped guess
+#: had a ratio >= 0.67 (docs/DECISIONS.md).
+NON_SMOOTH_MIN_M = 0.10
+KINK_RATIO = 0.6
+KINK_MIN_STEP_M = 0.02
 DENSE_STEP_M = 0.015  # no robot point moves more than this between exact collision checks
 
 DEFECTS = ("goal", "collision", "self_collision", "clearance", "non_smooth", "curvature", "slip", "joint_limit")
@@ -89,9 +97,21 @@ def path_lengths(q: np.ndarray) -> tuple[float, float]:
 
 
 def smoothness(robot: RobotModel, q: np.ndarray) -> tuple[float, float]:
-    """(mean, max) of the per-step squared sphere second differences (positive smooth term)."""
-    dd = C.sphere_second_differences(K.sphere_centers(robot, q))
-    return float(dd.mean()), float(dd.max())
+    """(mean per-step squared sphere second difference (m^2; the positive smooth term),
+    kink ratio): ``q`` [H >= 3, 9]."""
+    P = K.sphere_centers(robot, q)  # [H, S, 3]
+    return float(C.sphere_second_differences(P).mean()), kink_ratio(P)
+
+
+def kink_ratio(P: np.ndarray) -> float:
+    """Largest ``|second difference| / step`` over the sphere paths ``P`` [H, S, 3] where
+    the second difference is at least NON_SMOOTH_MIN_M (0 when none is): ``KINK_RATIO``."""
+    v = np.diff(P, axis=0)
+    dd = np.linalg.norm(np.diff(v, axis=0), axis=-1)  # [H-2, S]
+    step = np.maximum(np.linalg.norm(v[1:], axis=-1), np.linalg.norm(v[:-1], axis=-1))
+    ratio = dd / np.maximum(step, KINK_MIN_STEP_M)
+    big = dd >= NON_SMOOTH_MIN_M
+    return float(ratio[big].max()) if big.any() else 0.0
 
 
 def base_violations(robot: RobotModel, q: np.ndarray) -> tuple[float, float]:
@@ -138,7 +158,7 @@ def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goa
     selfc = self_collision(checker, q)
     jl = bool(np.any(q[:, 3:] < robot.arm_lower - JOINT_TOL_RAD) or np.any(q[:, 3:] > robot.arm_upper + JOINT_TOL_RAD))
     lb, la = path_lengths(q)
-    sm_mean, sm_max = smoothness(robot, q) if len(q) >= 3 else (0.0, 0.0)
+    sm_mean, kink = smoothness(robot, q) if len(q) >= 3 else (0.0, 0.0)
     kmax, smax = base_violations(robot, q)
     defects = []
     if pos_err >= POS_TOL_M or rot_err >= ROT_TOL_RAD:
@@ -149,7 +169,7 @@ def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goa
         defects.append("self_collision")
     if motion.collision_free and motion.min_distance < CLEARANCE_DEFECT_M:
         defects.append("clearance")
-    if sm_max > NON_SMOOTH_MAX_DD2:
+    if kink >= KINK_RATIO:
         defects.append("non_smooth")
     if kmax > robot.kappa_max + KAPPA_TOL:
         defects.append("curvature")

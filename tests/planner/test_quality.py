@@ -99,3 +99,37 @@ def test_path_length_metrics_match_the_formulas():
     q[2, 8] = 0.25
     lb, la = path_lengths(q)
     assert lb == pytest.approx(6.0) and la == pytest.approx(0.5 + 1.0 + 0.25)
+
+
+def _drive(points, heading, arm=TRAVEL_ARM):
+    q = np.zeros((len(points), 9))
+    q[:, :2], q[:, 2], q[:, 3:] = points, heading, arm
+    return q
+
+
+def test_a_reversal_is_non_smooth(robot):
+    from planner.quality import KINK_RATIO, smoothness
+
+    x = np.concatenate([np.linspace(0, 2.0, 11), np.linspace(1.8, 1.0, 5)])  # 0.2 m steps, then back
+    _, kink = smoothness(robot, _drive(np.column_stack([x, np.zeros_like(x)]), 0.0))
+    assert kink == pytest.approx(2.0, abs=0.05) and kink >= KINK_RATIO
+
+
+def test_a_kappa_max_turn_with_long_steps_is_smooth_but_an_arm_jump_is_not(robot):
+    """0.25 m steps on a 0.5 m radius: every sphere's second difference reaches 10-30 cm
+    (the bare 10 cm rule called this non-smooth) while its velocity turns by only
+    kappa * step = 0.5 rad per step."""
+    from planner import costs as C
+    from planner.quality import KINK_RATIO, NON_SMOOTH_MIN_M, smoothness
+
+    r, step = 1.0 / robot.kappa_max, 0.25
+    phi = np.arange(13) * step / r
+    turn = _drive(np.column_stack([r * np.sin(phi), r * (1 - np.cos(phi))]), phi)
+    dd = np.sqrt(C.sphere_second_differences(K.sphere_centers(robot, turn)))
+    assert dd.max() >= NON_SMOOTH_MIN_M
+    _, kink = smoothness(robot, turn)
+    assert kink < KINK_RATIO
+    straight = _drive(np.column_stack([np.arange(13) * 0.2, np.zeros(13)]), 0.0)
+    assert smoothness(robot, straight)[1] == 0.0
+    straight[6:, 3] += 1.0  # the arm's base joint swings 1 rad within one step
+    assert smoothness(robot, straight)[1] >= KINK_RATIO
