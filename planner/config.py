@@ -115,7 +115,11 @@ class PlannerConfig:
     weights: Weights = field(default_factory=Weights)
     converged: SolverOptions = field(default_factory=SolverOptions)
     relaxed: RelaxedMode = field(default_factory=RelaxedMode)
-    astar_max_expansions: int = 1500
+    # lattice expansions before the grid-path fallback. 1500 -> 300: on 175 tasks of ten
+    # training scenes the same high-quality count (108 vs 111) for 12 % less planning time;
+    # searches past 300 expansions were mostly turn-arounds ending in a cusp, which the
+    # chunk labels non-smooth anyway (docs/DECISIONS.md)
+    astar_max_expansions: int = 300
     # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
     # the back end shortens anyway
     astar_heuristic_weight: float = 2.0

@@ -219,7 +219,7 @@ class ExpertPlanner:
         res = hybrid_astar(self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
                            max_expansions=self.cfg.astar_max_expansions, heuristic_weight=self.cfg.astar_heuristic_weight,
                            switch_penalty=self.cfg.astar_switch_penalty, shot_every=self.cfg.astar_shot_every)  # fmt: skip
-        info = {"astar_expansions": res.expansions, "astar_reason": res.reason}
+        info = {"astar_expansions": res.expansions, "astar_reason": res.reason, "astar_cusps": res.cusps}
         if res.path is None:
             return None, 0.0, f"astar_{res.reason}", info
         path = res.path.copy()

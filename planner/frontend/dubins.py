@@ -61,8 +61,17 @@ class DubinsPath:
         x0, y0, th0 = self.start
         x, y, th = x0, y0, th0 + (math.pi if self.reverse else 0.0)
         for seg, L in zip(self.word, self.lengths):
-            x, y, th = _integrate(x, y, th, seg, np.array([L]), self.radius)[0]
+            x, y, th = _step(x, y, th, seg, L, self.radius)
         return np.array([x, y, th - (math.pi if self.reverse else 0.0)])
+
+
+def _step(x: float, y: float, th: float, seg: str, u: float, r: float) -> tuple[float, float, float]:
+    """Scalar ``_integrate`` (one pose; the landing check runs it for every candidate)."""
+    if seg == "S":
+        return x + u * math.cos(th), y + u * math.sin(th), th
+    sgn = 1.0 if seg == "L" else -1.0
+    a = th + sgn * u / r
+    return x + sgn * r * (math.sin(a) - math.sin(th)), y - sgn * r * (math.cos(a) - math.cos(th)), a
 
 
 def _integrate(x: float, y: float, th: float, seg: str, u: np.ndarray, r: float) -> np.ndarray:
@@ -110,9 +119,9 @@ def _words(alpha: float, beta: float, d: float) -> list[tuple[str, tuple[float, 
     return out
 
 
-def dubins_paths(start, goal, radius: float, reverse: bool = False) -> list[DubinsPath]:
-    """Every Dubins path from ``start`` to ``goal`` (x, y, theta), shortest first; with
-    ``reverse`` the paths are driven backward."""
+def dubins_paths(start, goal, radius: float, reverse: bool = False, max_length: float = math.inf) -> list[DubinsPath]:
+    """Every Dubins path from ``start`` to ``goal`` (x, y, theta) no longer than
+    ``max_length``, shortest first; with ``reverse`` the paths are driven backward."""
     x0, y0, t0 = (float(v) for v in start)
     x1, y1, t1 = (float(v) for v in goal)
     if reverse:
@@ -123,6 +132,8 @@ def dubins_paths(start, goal, radius: float, reverse: bool = False) -> list[Dubi
     alpha, beta = _mod2pi(t0 - phi), _mod2pi(t1 - phi)
     out = []
     for word, lens in _words(alpha, beta, d):
+        if sum(lens) * radius > max_length:
+            continue
         path = DubinsPath((x0, y0, float(start[2])), word, tuple(float(v) * radius for v in lens), float(radius), reverse)
         e = path.end()
         dth = (e[2] - float(goal[2]) + math.pi) % TWO_PI - math.pi

@@ -36,6 +36,8 @@ SHOT_NEAR_GOAL_M = 0.8
 #: APPROACH_LENGTHS_M (``approach_segment``); the front end plans to its pre-pose
 APPROACH_CLEARANCE_M = 0.1
 APPROACH_LENGTHS_M = (0.3, 0.6)
+#: the budget fallback's grid path pays up to 1 + this per metre near obstacles
+FALLBACK_CROWDING = 4.0
 
 
 @dataclass(frozen=True)
@@ -118,10 +120,15 @@ class AStarResult:
     path: np.ndarray | None  # [N, 3] x, y, theta (theta unwrapped), or None
     expansions: int
     reason: str  # "ok", "start_blocked", "goal_blocked", "no_path", "budget"
+    cusps: int = 0  # changes of drive direction along the path (0 for the grid fallback)
 
 
-def _dijkstra_heuristic(field: FloorField, goal_xy, min_clear: float) -> np.ndarray:
-    """8-connected grid distance (m) from every free cell to the goal's cell (inf if cut off)."""
+def _dijkstra_heuristic(field: FloorField, goal_xy, min_clear: float, comfort_m: float = 0.0, crowding: float = 0.0) -> np.ndarray:
+    """8-connected grid distance (m) from every free cell to the goal's cell (inf if cut off).
+
+    With ``crowding > 0`` a step whose cells are closer than ``comfort_m`` to an obstacle
+    costs up to ``1 + crowding`` times its length (linearly in the shortfall): the
+    distance then prefers the middle of a passage (no longer a lower bound)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
@@ -141,7 +148,11 @@ def _dijkstra_heuristic(field: FloorField, goal_xy, min_clear: float) -> np.ndar
         m = free_goal[sa, sb] & free_goal[da, db]
         rows.append(idx[sa, sb][m])
         cols.append(idx[da, db][m])
-        w.append(np.full(int(m.sum()), c * field.resolution))
+        step = np.full(int(m.sum()), c * field.resolution)
+        if crowding > 0:
+            d_mid = 0.5 * (field.dist[sa, sb][m] + field.dist[da, db][m])
+            step *= 1 + crowding * np.clip(1 - d_mid / comfort_m, 0, 1)
+        w.append(step)
     r, c_, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
     G = coo_matrix((ww, (r, c_)), shape=(nx * ny, nx * ny)).tocsr()
     H = dijkstra(G, directed=False, indices=int(idx[gi[0], gi[1]]))
@@ -214,21 +225,23 @@ def hybrid_astar(
         return (int(round(x / res / 2)), int(round(y / res / 2)), int(round((th % (2 * math.pi)) / (2 * math.pi) * heading_bins)) % heading_bins)
 
     def shot(pose, direction, hv):
-        """A collision-free Dubins path from ``pose`` to the goal, or None (see docstring)."""
-        cands = [(p.length * (reverse_penalty if rev else 1.0) + (switch_penalty if direction and (-1 if rev else 1) != direction else 0.0), p)
-                 for rev in (False, True) for p in dubins_paths(pose, goal, 1.0 / kappa_max, reverse=rev)]  # fmt: skip
-        budget = hv + math.pi / kappa_max + 0.5  # an analytic path may turn around once, no more
-        for c, p in sorted(cands, key=lambda t: t[0])[:4]:
-            if c > budget * max(reverse_penalty, 1.0):
-                break
+        """A collision-free Dubins path from ``pose`` to the goal and its drive direction,
+        or (None, 0) (see docstring)."""
+        budget = (hv + math.pi / kappa_max + 0.5) * max(reverse_penalty, 1.0)  # may turn around once, no more
+        cands = []
+        for rev in (False, True):
+            d = -1 if rev else 1
+            pen, sw = (reverse_penalty if rev else 1.0), (switch_penalty if direction and d != direction else 0.0)
+            cands += [(p.length * pen + sw, d, p) for p in dubins_paths(pose, goal, 1.0 / kappa_max, reverse=rev, max_length=(budget - sw) / pen)]
+        for c, d, p in sorted(cands, key=lambda t: t[0])[:4]:
             q = p.sample(shot_step)
             cl = footprint.clearance(field, q[:, 0], q[:, 1], q[:, 2])
             # free everywhere, and away from the goal's own tight spot with a margin: a path
             # grazing furniture is a guess the optimizer spends its iterations pushing away
             far = np.arange(len(q))[::-1] * shot_step > SHOT_NEAR_GOAL_M
             if (cl >= 0).all() and (cl[far] >= SHOT_MARGIN_M).all():
-                return q
-        return None
+                return q, d
+        return None, 0
 
     start_key = key(*start)
     nodes = [(start, -1, 0.0, 0)]  # pose, parent, g, drive direction into it (0: start)
@@ -241,25 +254,32 @@ def hybrid_astar(
         if g > g_node + 1e-12:
             continue
         expansions += 1
-        tail = None
+        tail, tail_dir = None, 0
         if shot_every and (expansions == 1 or expansions % shot_every == 0):
             hv = h(pose[0], pose[1])
             if expansions == 1 or hv <= SHOT_RANGE_M:
-                tail = shot(pose, direction, hv)
+                tail, tail_dir = shot(pose, direction, hv)
         dth = (pose[2] - goal[2] + math.pi) % (2 * math.pi) - math.pi
         if tail is not None or (math.hypot(pose[0] - goal[0], pose[1] - goal[1]) <= xy_tol and abs(dth) <= heading_tol):
-            chain = []
+            chain, dirs = [], [tail_dir]
             while idx >= 0:
                 chain.append(nodes[idx][0])
+                dirs.append(nodes[idx][3])
                 idx = nodes[idx][1]
             path = np.array(chain[::-1])
+            dirs = [d for d in dirs if d]
+            cusps = sum(a != b for a, b in zip(dirs[:-1], dirs[1:]))
             if tail is not None:  # a fresh array from DubinsPath.sample
                 tail[:, 2] += np.round((path[-1, 2] - tail[0, 2]) / (2 * math.pi)) * 2 * math.pi
                 path = np.vstack([path, tail[1:]])
             path[:, 2] = np.unwrap(path[:, 2])
-            return AStarResult(path, expansions, "ok")
+            return AStarResult(path, expansions, "ok", cusps)
         if expansions > max_expansions:
-            fallback = grid_path(field, H, start, goal)
+            # the fallback follows a distance that keeps off obstacles where it can: the
+            # plain one hugs corners the box cannot turn around, and the optimizer then
+            # settled in collision (most collision defects of budget-limited searches)
+            Hc = _dijkstra_heuristic(field, goal[:2], inscribed, footprint.reach + footprint.required, FALLBACK_CROWDING)
+            fallback = grid_path(field, Hc, start, goal)
             return AStarResult(fallback, expansions, "budget_grid_fallback" if fallback is not None else "budget")
         # all primitives from this pose in one footprint query
         c, s_ = math.cos(pose[2]), math.sin(pose[2])

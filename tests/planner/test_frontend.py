@@ -8,7 +8,7 @@ import pytest
 
 from planner.backend.nlp import TrajectoryNLP
 from planner.frontend.dubins import dubins_paths
-from planner.frontend.hybrid_astar import FloorField, Footprint, approach_segment, hybrid_astar
+from planner.frontend.hybrid_astar import FloorField, Footprint, _dijkstra_heuristic, approach_segment, grid_path, hybrid_astar
 from planner.frontend.reach import ReachMap
 from planner.robot import kinematics as K
 
@@ -69,6 +69,16 @@ def test_dubins_straight_ahead_and_reverse():
     assert dubins_paths((0, 0, 0), (-2, 0, 0), R)[0].length > 2.0 + math.pi * R
 
 
+def test_dubins_max_length_drops_exactly_the_longer_words():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        a, b = rng.uniform(-3, 3, 3), rng.uniform(-3, 3, 3)
+        for rev in (False, True):
+            every = dubins_paths(a, b, R, reverse=rev)
+            cap = rng.uniform(0, 12)
+            assert [p.word for p in dubins_paths(a, b, R, reverse=rev, max_length=cap)] == [p.word for p in every if p.length <= cap]
+
+
 @pytest.fixture(scope="module")
 def open_floor():
     """A 10 x 6 m room with a 1 m table block in the middle (distance field by hand)."""
@@ -93,10 +103,54 @@ def test_hybrid_astar_ends_on_the_goal_exactly_with_an_analytic_expansion(open_f
     # forward / backward Dubins shots avoid them)
     s = TrajectoryNLP.base_controls(res.path)[:, 0]
     signs = np.sign(s[np.abs(s) > 1e-3])
-    assert (np.diff(signs) == 0).all()
+    assert (np.diff(signs) == 0).all() and res.cusps == 0
     # the lattice alone needs far more expansions for the turn-around (here: its whole budget)
     lat = hybrid_astar(open_floor, fp, start, goal, kappa_max=2.0, heuristic_weight=2.0, shot_every=0)
     assert lat.expansions > 10 * res.expansions
+
+
+def test_hybrid_astar_counts_the_cusps_of_its_path():
+    """Nosed into a dead-end corridor with the goal in the room behind, facing the room:
+    with a cheap switch the path backs out and drives forward (one cusp); the count is
+    what the path's drive directions say."""
+    from scipy.ndimage import distance_transform_edt
+
+    res = 0.05
+    X, Y = np.meshgrid(np.arange(0, 10, res), np.arange(0, 6, res), indexing="ij")
+    free = ((X > 0.1) & (X < 6) & (Y > 0.1) & (Y < 5.9)) | ((X >= 6) & (X < 9) & (np.abs(Y - 3) < 0.45))
+    field = FloorField(np.array([0.0, 0.0]), res, distance_transform_edt(free) * res)
+    fp = Footprint.for_box(0.685, 0.57)
+    for switch, want in ((0.5, 1), (2.0, None)):
+        r = hybrid_astar(field, fp, np.array([8.5, 3.0, 0.0]), np.array([3.0, 3.0, math.pi]), kappa_max=2.0,
+                         heuristic_weight=2.0, switch_penalty=switch)  # fmt: skip
+        assert r.reason == "ok"
+        s = TrajectoryNLP.base_controls(r.path)[:, 0]
+        signs = np.sign(s[np.abs(s) > 1e-3])
+        assert r.cusps == int((np.diff(signs) != 0).sum())
+        if want is not None:
+            assert r.cusps == want
+
+
+def test_budget_fallback_keeps_off_obstacles_where_a_wider_passage_exists():
+    """A 1 m thick wall with two openings: a 0.7 m one straight ahead (just wider than the
+    base) and a 1.6 m one 1.6 m aside. The plain distance squeezes through the narrow one;
+    the fallback's crowding-weighted distance takes the wide one, farther from the wall."""
+    from scipy.ndimage import distance_transform_edt
+
+    from planner.frontend.hybrid_astar import FALLBACK_CROWDING
+
+    res = 0.05
+    X, Y = np.meshgrid(np.arange(0, 8, res), np.arange(0, 8, res), indexing="ij")
+    blocked = (np.abs(X - 4) < 0.5) & ~((np.abs(Y - 3.0) < 0.35) | (np.abs(Y - 4.6) < 0.8))
+    field = FloorField(np.array([0.0, 0.0]), res, distance_transform_edt(~blocked) * res)
+    fp = Footprint.for_box(0.685, 0.57)
+    start, goal = np.array([2.0, 3.0, 0.0]), np.array([6.0, 3.0, 0.0])
+    inscribed = float(np.abs(fp.offsets[:, 1]).max())
+    plain = grid_path(field, _dijkstra_heuristic(field, goal[:2], inscribed), start, goal)
+    crowded = grid_path(field, _dijkstra_heuristic(field, goal[:2], inscribed, fp.reach + fp.required, FALLBACK_CROWDING), start, goal)
+    y_at_wall = [p[np.argmin(np.abs(p[:, 0] - 4.0)), 1] for p in (plain, crowded)]
+    assert abs(y_at_wall[0] - 3.0) < 0.1 and abs(y_at_wall[1] - 4.6) < 0.8
+    assert field.lookup(crowded[:, :2]).min() > field.lookup(plain[:, :2]).min() + 0.1
 
 
 def test_approach_segment_drives_straight_into_a_tight_goal(open_floor):
