@@ -3,12 +3,14 @@ each stage (scenes, tasks, planning, validation, observations, writing).
 
     PYTHONPATH=. python benchmarks/bench_generate.py --config tiny --workers 2
     PYTHONPATH=. python benchmarks/bench_generate.py --config paper --scale 0.02 --scenes 2
+    PYTHONPATH=. python benchmarks/bench_generate.py --config paper --scenes 30 --scale 0.25  # representative, ~26 min
 
 Stage seconds are worker CPU-seconds (tasks, planning, validation, observations, unit
 staging) plus driver seconds (scenes, commits, shards, finalize); shares are of their sum.
 Scenes differ: proc-0 and proc-2 (``--scenes 2``) yield 0.83 / 0.76 qualifying candidates
 against 0.58 over the paper's 30 (BENCHMARKS.md, "The paper run itself"), so a 2-scene
-rate overstates a paper run's by about 1.25-1.45x; use more scenes for a representative figure.
+rate overstates a paper run's by about 1.25-1.45x; the paper's 30 scenes at ``--scale 0.25``
+(all 60 scenes, a quarter of each quota) is the representative figure.
 The paper-scale estimate divides the paper's 19,800 trajectories by the measured rate
 (scene generation of 60 scenes added at the measured seconds per scene).
 """
