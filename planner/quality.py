@@ -100,16 +100,17 @@ def smoothness(robot: RobotModel, q: np.ndarray) -> tuple[float, float]:
     """(mean per-step squared sphere second difference (m^2; the positive smooth term),
     kink ratio): ``q`` [H >= 3, 9]."""
     P = K.sphere_centers(robot, q)  # [H, S, 3]
-    return float(C.sphere_second_differences(P).mean()), kink_ratio(P)
+    dd2 = C.sphere_second_differences(P)
+    return float(dd2.mean()), kink_ratio(P, dd2)
 
 
-def kink_ratio(P: np.ndarray) -> float:
+def kink_ratio(P: np.ndarray, dd2: np.ndarray | None = None) -> float:
     """Largest ``|second difference| / step`` over the sphere paths ``P`` [H, S, 3] where
-    the second difference is at least NON_SMOOTH_MIN_M (0 when none is): ``KINK_RATIO``."""
-    v = np.diff(P, axis=0)
-    dd = np.linalg.norm(np.diff(v, axis=0), axis=-1)  # [H-2, S]
-    step = np.maximum(np.linalg.norm(v[1:], axis=-1), np.linalg.norm(v[:-1], axis=-1))
-    ratio = dd / np.maximum(step, KINK_MIN_STEP_M)
+    the second difference is at least NON_SMOOTH_MIN_M (0 when none is): ``KINK_RATIO``.
+    ``dd2``: ``sphere_second_differences(P)`` when the caller has it already."""
+    dd = np.sqrt(C.sphere_second_differences(P) if dd2 is None else dd2)  # [H-2, S]
+    step = np.linalg.norm(np.diff(P, axis=0), axis=-1)  # [H-1, S]
+    ratio = dd / np.maximum(np.maximum(step[1:], step[:-1]), KINK_MIN_STEP_M)
     big = dd >= NON_SMOOTH_MIN_M
     return float(ratio[big].max()) if big.any() else 0.0
 
