@@ -124,18 +124,37 @@ class PosttrainConfig:
 
 @dataclass
 class EvaluateConfig:
-    """Evaluation on the seen / unseen splits (Appendix B)."""
+    """Evaluation with the paper's protocol (Appendix B): executed rollouts per split.
+
+    ``max_chunks = 1`` is the paper's protocol (one chunk executed to its end); larger values
+    replan from the new observation when a chunk ends without success, ``replan_every = k``
+    after every k executed segments. The controller's rate and horizon are those of
+    ``planner.control.MPCSettings`` unless set here."""
 
     splits: tuple[str, ...] = ("seen", "unseen")
     batch_size: int = 32
     max_tasks: int = 0  # 0: every task of the split
     timing_repeats: int = 20  # single-observation chunks timed for "inference time per chunk"
     seed: int = 0
+    expert: bool = True  # also execute the dataset's own chunks (the "expert" row)
+    max_chunks: int = 1
+    replan_every: int = 0
+    draw_rollouts: int = 6  # rollouts drawn in rollouts.png (first successes and failures)
+    controller_rate_hz: float = 10.0
+    controller_horizon: int = 10
 
     def __post_init__(self) -> None:
-        bad = [s for s in self.splits if s not in ("il", "rl", "seen", "unseen")]
+        bad = [s for s in self.splits if s not in ("il", "rl", "seen", "unseen", "real")]
         if bad or not self.splits:
-            raise ConfigError(f"evaluate.splits must be among il/rl/seen/unseen, got {self.splits}")
+            raise ConfigError(f"evaluate.splits must be among il/rl/seen/unseen/real, got {self.splits}")
+        if self.max_chunks < 1 or self.replan_every < 0 or self.draw_rollouts < 0:
+            raise ConfigError(f"evaluate: max_chunks {self.max_chunks} must be >= 1, replan_every {self.replan_every} "
+                              f"and draw_rollouts {self.draw_rollouts} >= 0")
+        if self.replan_every and self.max_chunks < 2:
+            raise ConfigError(f"evaluate.replan_every = {self.replan_every} needs max_chunks >= 2 (got {self.max_chunks})")
+        if not 1.0 <= self.controller_rate_hz <= 200.0 or not 2 <= self.controller_horizon <= 100:
+            raise ConfigError(f"evaluate: controller_rate_hz {self.controller_rate_hz} must be in [1, 200] and "
+                              f"controller_horizon {self.controller_horizon} in [2, 100]")
 
 
 @dataclass

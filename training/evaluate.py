@@ -1,13 +1,17 @@
-"""Evaluate policies on the seen / unseen splits with the planner's one definition of metrics.
+"""Evaluate policies with the paper's protocol: executed rollouts on the seen / unseen / real splits.
 
-For each task row: the policy samples a start-relative chunk from the observation, it is put in
-the world frame from ``start_q`` (``training.data.transforms``), and ``metric_fn`` scores it.
-The real ``metric_fn`` (``planner_metric_fn``) calls ``planner.quality.evaluate_trajectory``
-(exact fcl checks on the scene's collision world, loaded once per scene id); nothing here
-re-implements a metric. Rates are percentages of rollouts (Appendix B: one violation per rollout
-counts once); smoothness, base length and arm length are means over rollouts; inference time is
-the mean wall-clock of producing one chunk for one observation (encode + 20 Euler steps,
-+ the steering network for latent methods), after the input is available, batch size 1.
+For each task row: the policy samples a start-relative chunk from the observation, it is put
+in the world frame from ``start_q`` (``training.data.transforms``), the tracking controller
+executes it and the executed trajectory is scored (``training.rollout``: one chunk executed
+to its end by default, optional replanning). Nothing here re-implements a metric: the rates
+and means are of ``planner.quality.evaluate_trajectory`` on the executed trajectory. Rates
+are percentages of rollouts (Appendix B: one violation per rollout counts once); smoothness,
+base length and arm length are means over rollouts; inference time is the mean wall-clock of
+producing one chunk for one observation (encode + 20 Euler steps, + the steering network
+for latent methods), after the input is available, batch size 1.
+
+The ``expert`` row executes the dataset's own chunks (``action``) through the same
+controller: the protocol's upper bound, and the check that the controller is right.
 """
 
 from __future__ import annotations
@@ -27,22 +31,39 @@ from training.checkpoint import config_of, flow_policy_from, load_checkpoint
 from training.errors import TrainingError
 from training.posttrain import method_label
 
-#: (row of numpy arrays for one task, world-frame chunk [H, 9]) -> metrics with the
-#: ``planner.quality.TrajectoryMetrics`` fields (success, in_collision, joint_limit_violation, ...)
-MetricFn = Callable[[dict[str, Any], np.ndarray], Any]
+#: (row of numpy arrays for one task, world chunk [H, 9], replanner or None) -> training.rollout.RolloutResult
+RolloutFn = Callable[[dict[str, Any], np.ndarray, Any], Any]
 ToWorld = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (start_q [B,9], local [B,H,9]) -> world
 
+#: The paper's Table 1 columns (key, header).
 COLUMNS = [("success", "Succ. (%)"), ("collision", "Coll. (%)"), ("joint_violation", "Joint Viol. (%)"),
            ("smoothness", "Smooth."), ("base_m", "Base (m)"), ("arm_rad", "Arm (rad)")]
+#: Execution columns reported beside them (key, header).
+EXEC_COLUMNS = [("track_pos_mean_m", "Track pos. mean (m)"), ("track_pos_max_m", "Track pos. max (m)"),
+                ("track_joint_mean_rad", "Track joint mean (rad)"), ("track_joint_max_rad", "Track joint max (rad)"),
+                ("duration_s", "Exec. time (s)"), ("ref_joint_violation", "Planned joint viol. (%)"),
+                ("reward", "Exec. reward"), ("controller_cpu_s", "Controller CPU (s)")]
+RATES = ("success", "collision", "joint_violation", "ref_joint_violation")
 
 
 @dataclass
 class Policy:
-    """A loaded policy: ``act_local(batch)`` -> start-relative chunk [B, 50, 9]."""
+    """A loaded policy: ``act_local(batch)`` -> start-relative chunk [B, 50, 9], or, for the
+    expert, ``world_chunks(batch)`` -> the dataset's world chunks [B, 50, 9]."""
 
     name: str
     label: str
-    act_local: Callable[[dict[str, torch.Tensor]], torch.Tensor]
+    act_local: Callable[[dict[str, torch.Tensor]], torch.Tensor] | None
+    world_chunks: Callable[[dict[str, torch.Tensor]], torch.Tensor] | None = None
+
+    @property
+    def can_replan(self) -> bool:
+        return self.act_local is not None
+
+
+def expert_policy() -> Policy:
+    """The dataset's own chunks (``action``, world frame) as a policy (no replanning)."""
+    return Policy("expert", "Expert (dataset)", None, lambda b: b["action"])
 
 
 def load_policy(path: str | Path, seed: int = 0) -> Policy:
@@ -60,6 +81,11 @@ def load_policy(path: str | Path, seed: int = 0) -> Policy:
         m.load_state_dict(blob["modules"][k])
         m.eval()
     method.gen.manual_seed(seed)
+    return method_policy(method, name)
+
+
+def method_policy(method, name: str) -> Policy:
+    """A post-training method's current policy (used for checkpoints and for the curves)."""
 
     @torch.no_grad()
     def act(batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -86,29 +112,17 @@ def target_pose_world(start_q: np.ndarray, obs_goal: np.ndarray) -> np.ndarray:
     return base @ goal
 
 
-def planner_metric_fn(scene_dir: str | Path, robot=None) -> MetricFn:
-    """The planner's exact metrics: ``planner.quality.evaluate_trajectory`` on the scene's fcl world."""
-    try:
-        from planner.quality import evaluate_trajectory
-    except ImportError as e:
-        raise TrainingError(f"planner.quality is not available in this checkout ({e}); cannot score rollouts") from None
-    from datagen.scenes.store import SceneStore
-    from planner.robot.model import load_robot
+def executed_rollout_fn(runner) -> RolloutFn:
+    """Rollouts through ``training.rollout.RolloutRunner`` (the real protocol)."""
 
-    robot = robot or load_robot()
-    store = SceneStore(scene_dir)
-    worlds: dict[str, Any] = {}
+    def fn(row: dict[str, Any], q_world: np.ndarray, replan) -> Any:
+        start = np.asarray(row["start_q"], dtype=np.float64)
+        target_T = target_pose_world(start, np.asarray(row["obs_goal"]))
+        res = runner.run(str(row["scene_id"]), q_world, target_T, np.asarray(row["target_goal_points"], np.float64), replan)
+        res.episode_id = str(row.get("episode_id", ""))
+        return res
 
-    def metric(row: dict[str, Any], q_world: np.ndarray) -> Any:
-        sid = str(row["scene_id"])
-        if sid not in worlds:
-            if sid not in store:
-                raise TrainingError(f"scene {sid!r} of the evaluation split is not in the scene store {scene_dir}")
-            worlds[sid] = store.load(sid).collision_world()
-        return evaluate_trajectory(robot, worlds[sid], q_world, np.asarray(row["target_goal_points"]),
-                                   target_pose_world(np.asarray(row["start_q"]), np.asarray(row["obs_goal"])))
-
-    return metric
+    return fn
 
 
 def default_to_world() -> ToWorld:
@@ -127,35 +141,41 @@ def _rows(batch: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def evaluate_policy(policy: Policy, batches: Iterable[dict[str, Any]], metric_fn: MetricFn, to_world: ToWorld,
-                    max_tasks: int = 0) -> dict[str, float]:
-    """Aggregate metrics of ``policy`` over the tasks in ``batches``."""
-    succ, coll, viol, smooth, base, arm = [], [], [], [], [], []
-    n = 0
+def _replanner(policy: Policy, to_world: ToWorld):
+    if not policy.can_replan:
+        return None
+
+    def replan(batch: dict[str, torch.Tensor], q_now: np.ndarray) -> np.ndarray:
+        start = torch.as_tensor(q_now, dtype=torch.float64)[None]
+        return to_world(start, policy.act_local(batch).double())[0].numpy()
+
+    return replan
+
+
+def evaluate_policy(policy: Policy, batches: Iterable[dict[str, Any]], rollout_fn: RolloutFn, to_world: ToWorld,
+                    max_tasks: int = 0) -> tuple[dict[str, Any], list[Any]]:
+    """(aggregate figures, per-task rollout results) of ``policy`` over the tasks in ``batches``."""
+    from training.rollout import aggregate
+
+    results: list[Any] = []
+    replan = _replanner(policy, to_world)
     for batch in batches:
-        q_world = to_world(batch["start_q"].double(), policy.act_local(batch).double()).numpy()
+        if policy.world_chunks is not None:
+            q_world = policy.world_chunks(batch).double().numpy()
+        else:
+            q_world = to_world(batch["start_q"].double(), policy.act_local(batch).double()).numpy()
         for row, q in zip(_rows(batch), q_world):
-            m = metric_fn(row, q)
-            succ.append(bool(m.success))
-            coll.append(bool(m.in_collision))
-            viol.append(bool(m.joint_limit_violation))
-            smooth.append(float(m.smoothness))
-            base.append(float(m.base_path_length_m))
-            arm.append(float(m.arm_path_length_rad))
-            n += 1
-            if max_tasks and n >= max_tasks:
-                break
-        if max_tasks and n >= max_tasks:
-            break
-    if n == 0:
-        raise TrainingError("the evaluation split gave no tasks")
-    return {"tasks": n, "success": 100 * np.mean(succ), "collision": 100 * np.mean(coll),
-            "joint_violation": 100 * np.mean(viol), "smoothness": float(np.mean(smooth)),
-            "base_m": float(np.mean(base)), "arm_rad": float(np.mean(arm))}
+            results.append(rollout_fn(row, q, replan))
+            if max_tasks and len(results) >= max_tasks:
+                return aggregate(results), results
+    return aggregate(results), results
 
 
 def time_inference(policy: Policy, batch: dict[str, torch.Tensor], repeats: int) -> float:
-    """Mean seconds per chunk for one observation (row 0 of ``batch``), after one warm-up call."""
+    """Mean seconds per chunk for one observation (row 0 of ``batch``), after one warm-up call;
+    NaN for the expert (its chunks are read, not produced)."""
+    if policy.act_local is None:
+        return float("nan")
     one = {k: v[:1] for k, v in batch.items() if isinstance(v, torch.Tensor)}
     policy.act_local(one)
     times = []
@@ -166,32 +186,65 @@ def time_inference(policy: Policy, batch: dict[str, torch.Tensor], repeats: int)
     return float(np.mean(times))
 
 
-def results_table(results: list[dict[str, Any]], splits: tuple[str, ...]) -> str:
-    """Markdown table in the layout of the paper's Table 1: per split the six metrics, then time."""
-    head = ["Method"] + [f"{s} {label}" for s in splits for _, label in COLUMNS] + ["Time (s)"]
+def _cell(key: str, v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    if key in RATES:
+        return f"{v:.0f}"
+    if key == "smoothness":  # expert chunks ~1e-4 m^2, jittery ones ~0.1: significant digits
+        return f"{v:.3g}"
+    return f"{v:.3f}" if key.startswith("track") or key.endswith("_s") else f"{v:.2f}"
+
+
+def results_table(results: list[dict[str, Any]], splits: tuple[str, ...], columns=COLUMNS, time_col: bool = True) -> str:
+    """Markdown table in the layout of the paper's Table 1 (Table 2 for ``real``): per split the
+    six metrics, then time. ``columns=EXEC_COLUMNS, time_col=False`` gives the execution table."""
+    head = ["Method"] + [f"{s} {label}" for s in splits for _, label in columns] + (["Time (s)"] if time_col else [])
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         cells = [r["label"]]
         for s in splits:
             m = r["splits"].get(s)
-            for key, _ in COLUMNS:
-                v = None if m is None else m[key]
-                cells.append("-" if v is None else (f"{v:.0f}" if key in ("success", "collision", "joint_violation") else f"{v:.2f}"))
-        cells.append(f"{r['time_s']:.3f}")
+            cells += [_cell(key, None if m is None else m.get(key)) for key, _ in columns]
+        if time_col:
+            cells.append(_cell("time_s", r["time_s"]))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def write_results_csv(results: list[dict[str, Any]], path: str | Path) -> Path:
-    """One row per (method, split): every metric at full precision, plus tasks and time."""
+    """One row per (method, split): every metric at full precision, plus tasks, failures and time."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    keys = ["method", "label", "split", "tasks"] + [k for k, _ in COLUMNS] + ["time_s"]
+    metric_keys = [k for k, _ in COLUMNS] + [k for k, _ in EXEC_COLUMNS]
+    keys = ["method", "label", "split", "tasks"] + metric_keys + ["failures", "time_s"]
     with path.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         for r in results:
             for split, m in r["splits"].items():
+                fails = m.get("failures", {})
                 w.writerow({"method": r["name"], "label": r["label"], "split": split, "time_s": r["time_s"],
-                            **{k: m[k] for k in ["tasks"] + [k for k, _ in COLUMNS]}})
+                            "failures": ";".join(f"{k}:{v}" for k, v in fails.items()),
+                            **{k: m.get(k, "") for k in ["tasks"] + metric_keys}})
+    return path
+
+
+def write_rollouts_csv(per_task: dict[tuple[str, str], list[Any]], path: str | Path) -> Path:
+    """One row per rollout: which method, split, episode and scene; success and the criteria that failed."""
+    path = Path(path)
+    keys = ["method", "split", "episode_id", "scene_id", "success", "failures", "ee_pos_error_m", "ee_rot_error_rad",
+            "min_clearance_m", "max_curvature_per_m", "track_pos_max_m", "duration_s", "chunks"]
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        for (method, split), rs in per_task.items():
+            for r in rs:
+                m = r.metrics
+                w.writerow({"method": method, "split": split, "episode_id": r.episode_id, "scene_id": r.scene_id,
+                            "success": int(r.success), "failures": ";".join(r.failures),
+                            "ee_pos_error_m": f"{m.ee_pos_error_m:.5f}", "ee_rot_error_rad": f"{m.ee_rot_error_rad:.5f}",
+                            "min_clearance_m": f"{m.min_clearance_m:.5f}", "max_curvature_per_m": f"{m.max_curvature_per_m:.4f}",
+                            "track_pos_max_m": f"{r.tracking['track_pos_max_m']:.5f}", "duration_s": f"{r.duration_s:.2f}",
+                            "chunks": len(r.planned)})
     return path

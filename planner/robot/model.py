@@ -125,6 +125,19 @@ class RobotModel:
         return float(self.spec["base"]["max_angular_velocity_rad_s"])
 
     @property
+    def max_linear_acceleration(self) -> float:
+        return float(self.spec["base"]["max_linear_acceleration_m_s2"])
+
+    @property
+    def max_angular_acceleration(self) -> float:
+        return float(self.spec["base"]["max_angular_acceleration_rad_s2"])
+
+    @property
+    def arm_acceleration_limit(self) -> np.ndarray:
+        """[6] rad/s^2 per arm joint (one value in the robot file's [arm] table)."""
+        return np.full(6, float(self.spec["arm"]["acceleration_limit_rad_s2"]))
+
+    @property
     def goal_radius(self) -> float:
         return float(self.spec["goal_points"]["radius_m"])
 

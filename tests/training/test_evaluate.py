@@ -1,4 +1,5 @@
-"""Evaluation plumbing with a fake metric function (the real one is planner.quality's)."""
+"""Evaluation plumbing with a fake rollout (the real one executes through planner.control and
+scores with planner.quality; tests/training/test_evaluate_executed.py runs it)."""
 
 from __future__ import annotations
 
@@ -11,8 +12,9 @@ import pytest
 import torch
 
 from tests.training.conftest import SyntheticSource, make_batch, tiny_config
-from training.evaluate import (evaluate_policy, load_policy, results_table, target_pose_world, time_inference,
-                               write_results_csv)
+from training.evaluate import (EXEC_COLUMNS, evaluate_policy, load_policy, results_table, target_pose_world,
+                               time_inference, write_results_csv)
+from training.rollout import RolloutResult
 from training.normalization import streaming_stats
 from training.pretrain import pretrain
 
@@ -32,9 +34,22 @@ def _fake_metric(row, q):
     end = q[-1, :2]
     goal = target_pose_world(row["start_q"], row["obs_goal"])[:2, 3]
     return SimpleNamespace(success=np.linalg.norm(end - goal) < 0.5, in_collision=bool((q[:, 3:] > 1).any()),
-                           joint_limit_violation=False, smoothness=float(np.square(np.diff(q, 2, axis=0)).sum()),
+                           self_collision=False, joint_limit_violation=False,
+                           smoothness=float(np.square(np.diff(q, 2, axis=0)).sum()),
                            base_path_length_m=float(np.linalg.norm(np.diff(q[:, :2], axis=0), axis=1).sum()),
                            arm_path_length_rad=float(np.abs(np.diff(q[:, 3:], axis=0)).sum()))
+
+
+def _fake_rollout(metric):
+    """A rollout that "executes" the chunk exactly (no controller) and scores it with ``metric``."""
+
+    def fn(row, q, replan):
+        m = metric(row, q)
+        track = {"track_pos_mean_m": 0.0, "track_pos_max_m": 0.0, "track_joint_mean_rad": 0.0, "track_joint_max_rad": 0.0}
+        return RolloutResult(bool(m.success), [] if m.success else ["goal"], m, q, [q], track, 1.0, 0.0, False,
+                             m.smoothness, 0.0, str(row.get("scene_id", "")))
+
+    return fn
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +77,8 @@ def test_evaluate_policy_aggregates_rates_and_means(flow_ckpt):
         assert np.allclose(q[0], row["start_q"], atol=1e-6)  # anchored first waypoint, in the world
         return _fake_metric(row, q)
 
-    res = evaluate_policy(policy, batches, metric, _to_world, max_tasks=12)
+    res, per_task = evaluate_policy(policy, batches, _fake_rollout(metric), _to_world, max_tasks=12)
+    assert len(per_task) == 12 and res["failures"].get("goal", 0) == sum(not r.success for r in per_task)
     assert res["tasks"] == 12 and len(calls) == 12 and calls[0][1] == (50, 9)
     for key in ("success", "collision", "joint_violation"):
         assert 0 <= res[key] <= 100
@@ -79,6 +95,8 @@ def test_table_and_csv_formatting(tmp_path):
     lines = table.splitlines()
     assert lines[0].startswith("| Method | seen Succ. (%)") and lines[0].endswith("Time (s) |")
     assert lines[2] == "| RLMM-Flow | 46 | 12 | 8 | 0.19 | 5.32 | 7.50 | 46 | 12 | 8 | 0.19 | 5.32 | 7.50 | 0.021 |"
+    exec_table = results_table(results, ("seen",), EXEC_COLUMNS, time_col=False)
+    assert exec_table.splitlines()[2] == "| RLMM-Flow |" + " - |" * len(EXEC_COLUMNS)  # figures absent: dashes
     path = write_results_csv(results, tmp_path / "r.csv")
     rows = list(csv.DictReader(path.open()))
     assert [r["split"] for r in rows] == ["seen", "unseen"] and float(rows[0]["smoothness"]) == 0.19
