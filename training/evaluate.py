@@ -84,12 +84,13 @@ def load_policy(path: str | Path, seed: int = 0) -> Policy:
     return method_policy(method, name)
 
 
-def method_policy(method, name: str) -> Policy:
-    """A post-training method's current policy (used for checkpoints and for the curves)."""
+def method_policy(method, name: str, t: int | None = None) -> Policy:
+    """A post-training method's policy at update ``t`` (None: after training), for checkpoints
+    and for the evaluation curves."""
 
     @torch.no_grad()
     def act(batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        a = method.flow.unnormalize(method.policy_action(batch))
+        a = method.flow.unnormalize(method.policy_action(batch, t=t))
         a[:, 0, :3] = 0.0
         a[:, 0, 3:] = batch["obs_state"].float()
         return a

@@ -25,6 +25,13 @@ steer_layers = 1
 batch_size = 2
 max_steps = 2
 lr = 1e-3
+[posttrain]
+batch_size = 2
+total_updates = 2
+warmup_updates = 1
+t_cf = 1
+eval_every = 1
+eval_batches = 1
 [evaluate]
 batch_size = 4
 timing_repeats = 1
@@ -77,6 +84,15 @@ def test_policy_rollouts_with_replanning(real_ds, mini_cfg, tmp_path, capsys):
     assert all(r["success"] == "1" or r["chunks"] == "2" or "collision" in r["failures"] for r in rows), rows
     text = (out / "results.md").read_text()
     assert "| Base Flow |" in text and "up to 2 chunks" in text
+    # post-training curves: executed success and reward of the current policy, critic beside them
+    assert main(["posttrain", str(real_ds), "--flow", str(run / "flow.pt"), "--method", "rlmm_flow", "awr",
+                 "--config", str(mini_cfg), "--out", str(run), "--no-progress"]) == 0
+    for m in ("rlmm_flow", "awr"):
+        rows = list(csv.DictReader((run / f"{m}_eval_curve.csv").open()))
+        assert [int(r["step"]) for r in rows] == [0, 1, 2]
+        assert all(0 <= float(r["success"]) <= 100 and r["critic_q"] and r["eval_reward"] for r in rows)
+    assert (run / "eval_curves.png").stat().st_size > 10_000
+    assert "executed rollouts of" in capsys.readouterr().out
 
 
 def test_evaluate_bad_inputs_are_one_line(tmp_path, capsys):

@@ -20,6 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="run directory: <out>/<method>.pt, eval curve CSV/PNG")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--total-updates", type=int, default=None, help="override posttrain.total_updates")
+    p.add_argument("--scenes", default=None, help="scene store for the executed evaluation curves (default: <dataset>/scenes)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -29,7 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from training.configs import load_config
     from training.data_source import open_split
     from training.posttrain import METHODS
-    from training.posttrain.curve import plot_curves, q_reward_hook
+    from training.posttrain.curve import executed_eval_hook, plot_curves, q_reward_hook
     from training.posttrain.loop import posttrain
 
     cfg = load_config(args.config)
@@ -46,14 +47,32 @@ def run(args: argparse.Namespace) -> int:
     _, batches = open_split(args.dataset, "rl", pc.batch_size, shuffle=True, seed=pc.seed)
     _, seen = open_split(args.dataset, "seen", pc.batch_size, shuffle=False)
     held_out = [b for _, b in zip(range(pc.eval_batches), seen(0))]  # fixed held-out seen batches
+    scenes = Path(args.scenes) if args.scenes else Path(args.dataset) / "scenes"
+    if scenes.is_dir():
+        import json
+
+        from planner.control import ChunkTracker, MPCSettings
+        from planner.robot.model import load_robot
+        from training.rollout import RolloutRunner
+
+        ev = cfg.evaluate
+        stats = Path(args.dataset) / "stats.json"
+        robot = load_robot()
+        runner = RolloutRunner(scenes, robot, reward_norm=json.loads(stats.read_text()).get("reward_normalization") if stats.is_file() else None,
+                               tracker=ChunkTracker(robot, MPCSettings(rate_hz=ev.controller_rate_hz, horizon=ev.controller_horizon)))
+        hook = executed_eval_hook(runner, held_out)
+        print(f"evaluation curves: executed rollouts of {sum(len(b['obs_state']) for b in held_out)} seen tasks every {pc.eval_every} updates")
+    else:
+        hook = q_reward_hook(held_out)
+        print(f"no scene store at {scenes}: the evaluation curve is the critic's own estimate (nothing is executed)")
     curves = {}
     for name in methods:
         torch.manual_seed(pc.seed)
-        out = posttrain(name, cfg, args.flow, batches, args.out, eval_hook=q_reward_hook(held_out), resume=args.resume,
+        out = posttrain(name, cfg, args.flow, batches, args.out, eval_hook=hook, resume=args.resume,
                         progress=not args.no_progress, meta={"dataset": str(Path(args.dataset).resolve())})
         curves[name] = out["curve"]
         print(f"{name}: checkpoint {out['checkpoint']}, eval curve {out['curve']}")
     if len(curves) > 1:
         png = plot_curves(curves, Path(args.out) / "eval_curves.png")
-        print(f"evaluation reward curves: {png}")
+        print(f"evaluation curves: {png}")
     return 0

@@ -77,8 +77,13 @@ def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batc
                         optimizers=method.optimizers(), state={"step": t, "generator": method.gen.get_state()}, meta=meta)
 
     history: list[dict[str, float]] = []
+    def evaluate(t: int, logs: dict[str, float]) -> None:
+        val = eval_hook(method, t)
+        val = dict(val) if isinstance(val, dict) else {"eval_reward": val}
+        curve.record(t, val.pop("eval_reward"), **val, **{k: v for k, v in logs.items() if k.startswith("loss")})
+
     if eval_hook is not None and t_done == 0:
-        curve.record(0, eval_hook(method, 0))
+        evaluate(0, {})
     data = _forever(batches)
     bar = tqdm(total=pc.total_updates, initial=t_done, disable=not progress, desc=f"posttrain {method_name}", unit="upd")
     for t in range(t_done + 1, pc.total_updates + 1):
@@ -91,11 +96,11 @@ def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batc
         if not progress and pc.log_every and t % pc.log_every == 0:
             log(f"update {t} " + " ".join(f"{k} {v:.4g}" for k, v in logs.items()))
         if eval_hook is not None and t % pc.eval_every == 0:
-            curve.record(t, eval_hook(method, t), **{k: v for k, v in logs.items() if k.startswith("loss")})
+            evaluate(t, logs)
         if pc.ckpt_every and t % pc.ckpt_every == 0:
             checkpoint(t)
     bar.close()
     checkpoint(pc.total_updates)
     if curve.rows:
-        plot_curves({method_name: curve.path}, out_dir / f"{method_name}_eval_curve.png", f"Evaluation reward: {method_name}")
+        plot_curves({method_name: curve.path}, out_dir / f"{method_name}_eval_curve.png", f"Evaluation: {method_name}")
     return {"checkpoint": ckpt_path, "method": method, "history": history, "curve": curve.path}
