@@ -119,14 +119,15 @@ class RolloutRunner:
         m = None
         for c in range(n_chunks):
             planned.append(chunk)
-            part = chunk[: self.replan_every + 1] if (self.replan_every and replan is not None) else chunk
+            last = c == n_chunks - 1  # the last allowed chunk is executed to its end
+            part = chunk[: self.replan_every + 1] if (self.replan_every and not last) else chunk
             ex = self.tracker.execute(part if c == 0 else np.vstack([executed[-1][-1:], part[1:]]))
             cpu += ex.cpu_s
             tracks.append(ex.tracking_errors())
             executed.append(ex.q if c == 0 else ex.q[1:])
             q_all = np.vstack(executed)
             m = evaluate_trajectory(self.robot, checker.world, q_all, goal_points, target_T, checker)
-            if m.success or m.in_collision or m.self_collision or c == n_chunks - 1:
+            if m.success or m.in_collision or m.self_collision or last:
                 break
             q_now = q_all[-1]
             chunk = np.asarray(replan(self.observe(sid, q_now, target_T, goal_points, seed + c + 1), q_now), np.float64)

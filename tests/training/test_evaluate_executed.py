@@ -77,13 +77,13 @@ def test_policy_rollouts_with_replanning(real_ds, mini_cfg, tmp_path, capsys):
     assert main(["pretrain", str(real_ds), "--config", str(mini_cfg), "--out", str(run), "--no-progress"]) == 0
     out = tmp_path / "eval"
     assert main(["evaluate", str(real_ds), str(run / "flow.pt"), "--config", str(mini_cfg), "--out", str(out),
-                 "--max-chunks", "2", "--no-expert", "--splits", "seen"]) == 0
+                 "--max-chunks", "2", "--replan-every", "10", "--no-expert", "--splits", "seen"]) == 0
     rows = list(csv.DictReader((out / "rollouts.csv").open()))
     assert rows and all(r["method"] == "base_flow" for r in rows)
     # a 2-step policy fails: it collided after one chunk or replanned once (2 chunks)
     assert all(r["success"] == "1" or r["chunks"] == "2" or "collision" in r["failures"] for r in rows), rows
     text = (out / "results.md").read_text()
-    assert "| Base Flow |" in text and "up to 2 chunks" in text
+    assert "| Base Flow |" in text and "up to 2 chunks, replanning every 10 segments" in text
     # post-training curves: executed success and reward of the current policy, critic beside them
     assert main(["posttrain", str(real_ds), "--flow", str(run / "flow.pt"), "--method", "rlmm_flow", "awr",
                  "--config", str(mini_cfg), "--out", str(run), "--no-progress"]) == 0
