@@ -194,6 +194,8 @@ def _cell(key: str, v) -> str:
         return f"{v:.0f}"
     if key == "smoothness":  # expert chunks ~1e-4 m^2, jittery ones ~0.1: significant digits
         return f"{v:.3g}"
+    if key == "duration_s":
+        return f"{v:.1f}"
     return f"{v:.3f}" if key.startswith("track") or key.endswith("_s") else f"{v:.2f}"
 
 

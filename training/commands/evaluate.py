@@ -105,7 +105,11 @@ def run(args: argparse.Namespace) -> int:
              f"up to {cfg.max_chunks} chunks, replanning " + (f"every {cfg.replan_every} segments" if cfg.replan_every else "when a chunk ends without success"))
     text = (f"# Evaluation of {root}\n\nExecuted rollouts ({proto}); MPC at {st.rate_hz:g} Hz, horizon {st.horizon} "
             f"({st.horizon / st.rate_hz:.1f} s). Success: Appendix B on the whole executed trajectory.\n\n"
-            f"## Table 1 layout\n\n{table}\n\n## Execution\n\n{exec_table}\n")
+            f"## Table 1 layout\n\n{table}\n\n## Execution\n\n{exec_table}\n\n## Failed rollouts, by criterion\n\n"
+            + "\n".join(f"- {r['label']} / {s}: " + (", ".join(f"{k} {v}" for k, v in r["splits"][s]["failures"].items())
+                                                      or "none") + f" of {r['splits'][s]['tasks']}"
+                        for r in results for s in r["splits"])
+            + "\n\nA rollout can fail on several criteria; `rollouts.csv` lists each task's.\n")
     (out / "results.md").write_text(text)
     write_results_csv(results, out / "results.csv")
     write_rollouts_csv(per_task, out / "rollouts.csv")
