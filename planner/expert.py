@@ -57,15 +57,8 @@ def dense_trajectory(q: np.ndarray, per_segment: int = 10) -> np.ndarray:
     t = np.linspace(0, 1, per_segment + 1)[1:]
     for i in range(len(q) - 1):
         s, dth = u[i]
-        th0 = q[i, 2]
-        ang = th0 + dth * t
-        half = dth * t / 2
-        sinc = np.where(np.abs(half) < 1e-6, 1 - half**2 / 6, np.sin(half) / np.where(half == 0, 1, half))
-        chord = s * t * sinc
         seg = np.empty((per_segment, 9))
-        seg[:, 0] = q[i, 0] + chord * np.cos(th0 + half)
-        seg[:, 1] = q[i, 1] + chord * np.sin(th0 + half)
-        seg[:, 2] = ang
+        seg[:, :3] = TrajectoryNLP.arc_poses(q[i, :3], s * t, dth * t)
         seg[:, 3:] = q[i, 3:] + t[:, None] * (q[i + 1, 3:] - q[i, 3:])
         seg[-1] = q[i + 1]  # knots exactly
         out.append(seg)

@@ -250,6 +250,19 @@ class TrajectoryNLP:
         return np.stack([s, dth], axis=1)  # [K-1, 2]
 
     @staticmethod
+    def arc_poses(base0: np.ndarray, s: np.ndarray, dth: np.ndarray) -> np.ndarray:
+        """Poses ``[..., 3]`` reached from ``base0`` ``[..., 3]`` along unicycle arcs of signed
+        length ``s`` and heading change ``dth`` (``[...]``): the inverse of ``base_controls``."""
+        half = np.asarray(dth, dtype=float) / 2
+        sinc = np.where(np.abs(half) < 1e-6, 1 - half**2 / 6, np.sin(half) / np.where(half == 0, 1, half))
+        chord = s * sinc
+        out = np.empty(np.broadcast(base0[..., 0], half).shape + (3,))
+        out[..., 0] = base0[..., 0] + chord * np.cos(base0[..., 2] + half)
+        out[..., 1] = base0[..., 1] + chord * np.sin(base0[..., 2] + half)
+        out[..., 2] = base0[..., 2] + dth
+        return out
+
+    @staticmethod
     def drive_directions(knots: np.ndarray, min_arc_m: float = 1e-3) -> np.ndarray:
         """Per segment of base knots ``[K, 3]``: +1 forward, -1 reverse, 0 free (a segment
         that barely moves, or one next to a change of direction, where a cusp may sit)."""

@@ -73,13 +73,7 @@ class TimedChunk:
         rates = np.where(moving[:, None], delta / dsig[:, None] * (self.sd[i] + a * tau)[:, None], 0.0)
         q0 = self.q[i]
         out = np.empty((len(times), 9))
-        s, dth = self.s[i] * u, self.dth[i] * u
-        half = dth / 2
-        sinc = np.where(np.abs(half) < 1e-6, 1 - half**2 / 6, np.sin(half) / np.where(half == 0, 1, half))
-        chord = s * sinc
-        out[:, 0] = q0[:, 0] + chord * np.cos(q0[:, 2] + half)
-        out[:, 1] = q0[:, 1] + chord * np.sin(q0[:, 2] + half)
-        out[:, 2] = q0[:, 2] + dth
+        out[:, :3] = TrajectoryNLP.arc_poses(q0[:, :3], self.s[i] * u, self.dth[i] * u)
         out[:, 3:] = q0[:, 3:] + u[:, None] * (self.q[i + 1, 3:] - q0[:, 3:])
         rest = (times < 0) | (times >= self.t[-1])
         rates[rest] = 0.0

@@ -105,3 +105,19 @@ def write_tiny_dataset(root, n_points: int = 128, sizes: dict | None = None, see
         ids = ["unseen-000"] if split == "unseen" else ["room-000", "room-001"]
         w.write_shard(split, 0, make_synthetic_rows(n, split, rng, dims=dims, scene_ids=ids))
     return w.finalize()
+
+
+#: The smallest encoder and networks the commands accept (TOML [model] table), for command tests.
+MINI_MODEL_TOML = """
+[model]
+stage_points = [32, 8]
+stage_dims = [16, 32]
+sampling = "grid"
+stage_voxel_m = [0.3, 0.8]
+knn_k = 8
+width = 32
+heads = 2
+flow_layers = 1
+critic_layers = 1
+steer_layers = 1
+"""

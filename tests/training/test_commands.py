@@ -7,7 +7,7 @@ import json
 import pyarrow.parquet as pq
 import pytest
 
-from tests.training.conftest import write_tiny_dataset
+from tests.training.conftest import MINI_MODEL_TOML, write_tiny_dataset
 from training.cli import main
 
 
@@ -20,18 +20,7 @@ def tiny_ds(tmp_path_factory):
 
 def _config(tmp_path):
     path = tmp_path / "cfg.toml"
-    path.write_text("""
-[model]
-stage_points = [32, 8]
-stage_dims = [16, 32]
-sampling = "grid"
-stage_voxel_m = [0.3, 0.8]
-knn_k = 8
-width = 32
-heads = 2
-flow_layers = 1
-critic_layers = 1
-steer_layers = 1
+    path.write_text(MINI_MODEL_TOML + """
 [pretrain]
 batch_size = 8
 max_steps = 4

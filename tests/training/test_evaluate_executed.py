@@ -7,20 +7,10 @@ import csv
 
 import pytest
 
+from tests.training.conftest import MINI_MODEL_TOML
 from training.cli import main
 
-MINI = """
-[model]
-stage_points = [32, 8]
-stage_dims = [16, 32]
-sampling = "grid"
-stage_voxel_m = [0.3, 0.8]
-knn_k = 8
-width = 32
-heads = 2
-flow_layers = 1
-critic_layers = 1
-steer_layers = 1
+MINI = MINI_MODEL_TOML + """
 [pretrain]
 batch_size = 2
 max_steps = 2
