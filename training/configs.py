@@ -67,9 +67,13 @@ class PretrainConfig:
     euler_steps: int = 20
     log_every: int = 50
     ckpt_every: int = 1000
+    eval_every: int = 0  # > 0: every this many steps, validation flow loss + executed success (curves.png, flow_best.pt)
+    eval_batches: int = 2  # seen batches (fixed) for the validation loss and the executed rollouts
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.eval_every < 0 or self.eval_batches < 1:
+            raise ConfigError(f"pretrain: eval_every {self.eval_every} must be >= 0 and eval_batches {self.eval_batches} >= 1")
         if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.euler_steps < 1:
             raise ConfigError(f"pretrain: lr {self.lr}, batch_size {self.batch_size}, epochs {self.epochs}, "
                               f"euler_steps {self.euler_steps} must be positive")

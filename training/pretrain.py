@@ -25,14 +25,41 @@ from training.errors import TrainingError
 from training.models.flow_policy import FlowPolicy, logit_normal_time
 
 BatchSource = Callable[[int], Iterable[dict[str, torch.Tensor]]]  # epoch -> batches of that epoch
+#: (policy in eval mode, step) -> figures for the learning curve, e.g. {"val_loss", "success"}
+EvalHook = Callable[[FlowPolicy, int], dict[str, float]]
 CKPT_NAME = "flow.pt"
+BEST_NAME = "flow_best.pt"  # the checkpoint with the best executed success (then validation loss)
+
+
+def validation_loss_hook(batches: list[dict[str, torch.Tensor]], cfg: TrainingConfig) -> EvalHook:
+    """Mean flow loss on fixed held-out batches with fixed noise and flow times, so successive
+    evaluations differ only by the network."""
+
+    @torch.no_grad()
+    def hook(policy: FlowPolicy, step: int) -> dict[str, float]:
+        gen = torch.Generator().manual_seed(cfg.pretrain.seed + 1)
+        total, n = 0.0, 0
+        for b in batches:
+            a1 = policy.normalize(b["action_local"].float())
+            a0 = torch.randn(a1.shape, generator=gen)
+            t = logit_normal_time(a1.shape[0], cfg.pretrain.time_mu, cfg.pretrain.time_sigma, generator=gen)
+            total += float(policy.flow_loss(policy.encode(b), a1, a0, t).sum())
+            n += a1.shape[0]
+        return {"val_loss": total / max(n, 1)}
+
+    return hook
 
 
 def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
              action_stats: tuple[np.ndarray, np.ndarray] | None = None, stats_source: str = "given",
              resume: bool = False, meta: dict[str, Any] | None = None, progress: bool = True,
-             log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Train the flow policy; returns ``{"checkpoint", "step", "losses"}`` (losses per step).
+             log: Callable[[str], None] = print, eval_hook: EvalHook | None = None) -> dict[str, Any]:
+    """Train the flow policy; returns ``{"checkpoint", "step", "losses", "curve"}`` (losses per step).
+
+    With ``pretrain.eval_every > 0`` and an ``eval_hook``, every ``eval_every`` steps the hook's
+    figures (validation loss, executed success) and the mean training loss since the last
+    evaluation are appended to ``curves.csv``, ``curves.png`` is redrawn, and ``flow_best.pt``
+    keeps the checkpoint with the best success (ties: the lower validation loss).
 
     ``action_stats`` (mean [9], std [9]) must be given for a fresh run; on resume they come from
     the checkpoint (and the checkpoint's config replaces ``cfg``, like nanoGPT's resume).
@@ -62,9 +89,29 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
     n_params = sum(p.numel() for p in policy.parameters())
     log(f"flow policy: {n_params / 1e6:.2f} M parameters, batch {pc.batch_size}, lr {pc.lr}")
 
-    def checkpoint() -> None:
-        save_checkpoint(ckpt_path, kind="flow", config=cfg, modules={"flow": policy}, optimizers={"flow": opt},
+    def checkpoint(path: Path = ckpt_path) -> None:
+        save_checkpoint(path, kind="flow", config=cfg, modules={"flow": policy}, optimizers={"flow": opt},
                         state={"step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch}, meta=meta)
+
+    from training.posttrain.curve import RewardCurve
+
+    curve = RewardCurve(out_dir / "curves.csv")  # columns: step, eval_reward (= success), val_loss, train_loss
+    best = max(((r.get("eval_reward", -1.0), -r.get("val_loss", math.inf)) for r in curve.rows), default=None)
+
+    def evaluate() -> None:
+        nonlocal best
+        policy.eval()
+        figs = dict(eval_hook(policy, step))
+        policy.train()
+        recent = losses[-pc.eval_every:] or [float("nan")]
+        success = figs.pop("success", float("nan"))
+        curve.record(step, success, train_loss=float(np.mean(recent)), **figs)
+        key = (success if math.isfinite(success) else -1.0, -figs.get("val_loss", math.inf))
+        if best is None or key > best:
+            best = key
+            checkpoint(out_dir / BEST_NAME)
+        plot_learning_curves(curve.path, out_dir / "curves.png")
+        log(f"step {step}: " + ", ".join(f"{k} {v:.4g}" for k, v in {"success": success, **figs}.items()))
 
     losses: list[float] = []
     bar = tqdm(total=pc.max_steps or None, initial=step, disable=not progress, desc="pretrain", unit="step")
@@ -95,6 +142,8 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
                 log(f"step {step} epoch {epoch} loss {loss.item():.3f} ({(time.perf_counter() - t0) / len(losses):.3f} s/step)")
             if pc.ckpt_every and step % pc.ckpt_every == 0:
                 checkpoint()
+            if eval_hook is not None and pc.eval_every and step % pc.eval_every == 0:
+                evaluate()
             if pc.max_steps and step >= pc.max_steps:
                 done = True
                 break
@@ -104,4 +153,37 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
     checkpoint()
     if not losses and step == 0:
         raise TrainingError("the il split gave no batches: nothing to train on")
-    return {"checkpoint": ckpt_path, "step": step, "losses": losses}
+    return {"checkpoint": ckpt_path, "step": step, "losses": losses, "curve": curve.path if curve.rows else None}
+
+
+def plot_learning_curves(csv_path: str | Path, png_path: str | Path) -> Path:
+    """curves.png: training and validation flow loss (left), executed success on seen (right)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from training.posttrain.curve import RewardCurve
+
+    rows = RewardCurve(csv_path).rows
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    steps = [r["step"] for r in rows]
+    for key, label in (("train_loss", "train (mean since last point)"), ("val_loss", "validation (held-out seen rows)")):
+        pts = [(r["step"], r[key]) for r in rows if key in r]
+        if pts:
+            ax.plot(*zip(*pts), marker="o", ms=3, label=label)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("flow loss (sum over 50 x 9)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax2.plot(steps, [r["eval_reward"] for r in rows], marker="o", ms=3, c="tab:green")
+    ax2.set_ylim(-2, 102)
+    ax2.set_xlabel("step")
+    ax2.set_ylabel("success of executed chunks on seen (%)")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    png_path = Path(png_path)
+    fig.savefig(png_path)
+    plt.close(fig)
+    return png_path

@@ -64,7 +64,12 @@ def test_expert_chunks_execute_and_succeed(real_ds, mini_cfg, tmp_path, capsys):
 @pytest.mark.slow
 def test_policy_rollouts_with_replanning(real_ds, mini_cfg, tmp_path, capsys):
     run = tmp_path / "run"
-    assert main(["pretrain", str(real_ds), "--config", str(mini_cfg), "--out", str(run), "--no-progress"]) == 0
+    assert main(["pretrain", str(real_ds), "--config", str(mini_cfg), "--out", str(run), "--no-progress",
+                 "--eval-every", "1"]) == 0
+    curve = list(csv.DictReader((run / "curves.csv").open()))
+    assert [int(r["step"]) for r in curve] == [1, 2]
+    assert all(0 <= float(r["eval_reward"]) <= 100 and float(r["val_loss"]) > 0 and float(r["train_loss"]) > 0 for r in curve)
+    assert (run / "curves.png").stat().st_size > 10_000 and (run / "flow_best.pt").is_file()
     out = tmp_path / "eval"
     assert main(["evaluate", str(real_ds), str(run / "flow.pt"), "--config", str(mini_cfg), "--out", str(out),
                  "--max-chunks", "2", "--replan-every", "10", "--no-expert", "--splits", "seen"]) == 0

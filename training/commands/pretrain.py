@@ -15,6 +15,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="run directory; the checkpoint is <out>/flow.pt")
     p.add_argument("--resume", action="store_true", help="continue from <out>/flow.pt")
     p.add_argument("--max-steps", type=int, default=None, help="override pretrain.max_steps")
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="override pretrain.eval_every: validation loss and executed success on seen every N steps (0: off)")
+    p.add_argument("--scenes", default=None, help="scene store for the executed success (default: <dataset>/scenes)")
     p.add_argument("--no-progress", action="store_true", help="log lines instead of a progress bar")
 
 
@@ -29,6 +32,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.max_steps is not None:
         cfg.pretrain.max_steps = args.max_steps
+    if args.eval_every is not None:
+        cfg.pretrain.eval_every = args.eval_every
+        cfg.pretrain.__post_init__()
     torch.manual_seed(cfg.pretrain.seed)
     _, batches = open_split(args.dataset, "il", cfg.pretrain.batch_size, shuffle=True, seed=cfg.pretrain.seed)
     stats, source = None, None
@@ -38,12 +44,56 @@ def run(args: argparse.Namespace) -> int:
         if stats is None:
             stats, source = streaming_stats(batches(0)), "streaming pass over il at pretrain start"
         print(f"action_local statistics from {source}: std {[round(float(s), 4) for s in stats[1]]}")
+    hook = _eval_hook(args, cfg) if cfg.pretrain.eval_every else None
     out = pretrain(cfg, batches, args.out, action_stats=stats, stats_source=source or "", resume=args.resume,
                    meta={"dataset": str(Path(args.dataset).resolve()), "config_file": args.config},
-                   progress=not args.no_progress)
+                   progress=not args.no_progress, eval_hook=hook)
     losses = out["losses"]
     if losses:
         k = max(1, len(losses) // 10)
         print(f"step {out['step']}: loss first {sum(losses[:k]) / k:.2f} -> last {sum(losses[-k:]) / k:.2f}")
     print(f"checkpoint: {out['checkpoint']}")
+    if out["curve"]:
+        print(f"learning curves: {Path(args.out) / 'curves.png'} ({out['curve']}); best checkpoint {Path(args.out) / 'flow_best.pt'}")
     return 0
+
+
+def _eval_hook(args, cfg):
+    """Validation flow loss on the first ``eval_batches`` seen batches, and the executed success
+    of the policy's chunks on the same tasks (``training.rollout``), at every evaluation."""
+    import json
+
+    import torch
+
+    from planner.control import ChunkTracker, MPCSettings
+    from planner.robot.model import load_robot
+    from training.data_source import open_split
+    from training.errors import TrainingError
+    from training.evaluate import Policy, default_to_world, evaluate_policy, executed_rollout_fn
+    from training.pretrain import validation_loss_hook
+    from training.rollout import RolloutRunner
+
+    manifest = json.loads((Path(args.dataset) / "manifest.json").read_text())
+    if "seen" not in manifest["splits"]:
+        raise TrainingError(f"pretrain.eval_every needs a seen split in {args.dataset} (has {sorted(manifest['splits'])})")
+    pc, ev = cfg.pretrain, cfg.evaluate
+    _, seen = open_split(args.dataset, "seen", ev.batch_size, shuffle=False)
+    fixed = [b for _, b in zip(range(pc.eval_batches), seen(0))]
+    val = validation_loss_hook(fixed, cfg)
+    scenes = Path(args.scenes) if args.scenes else Path(args.dataset) / "scenes"
+    if not scenes.is_dir():
+        print(f"no scene store at {scenes}: curves.png has the validation loss only (nothing is executed)")
+        return val
+    robot = load_robot()
+    runner = RolloutRunner(scenes, robot, tracker=ChunkTracker(robot, MPCSettings(rate_hz=ev.controller_rate_hz,
+                                                                                    horizon=ev.controller_horizon)))
+    n = sum(len(b["obs_state"]) for b in fixed)
+    print(f"every {pc.eval_every} steps: validation loss and executed success on {n} seen tasks")
+
+    def hook(policy, step):
+        gen = torch.Generator().manual_seed(ev.seed)  # the same noise at every evaluation
+        pol = Policy("base_flow", "Base Flow", lambda b: policy.sample_local(b, generator=gen))
+        agg, _ = evaluate_policy(pol, fixed, executed_rollout_fn(runner), default_to_world())
+        return {**val(policy, step), "success": agg["success"], "collision": agg["collision"], "base_m": agg["base_m"]}
+
+    return hook
