@@ -55,13 +55,64 @@ class SolverOptions:
     obj_change_tol: float = 1e-3  # "acceptable" needs the cost's relative change below this
 
 
+#: the relaxations a relaxed solve draws from (RelaxedMode.mix), each aimed at one of the
+#: defects Appendix B lists for the suboptimal trajectories
+RELAXATIONS = ("early_stop", "soft_obstacles", "free_drive", "soft_curvature", "soft_joints")
+
+
+@dataclass
+class RelaxationMix:
+    """Relative frequency of each relaxation (normalized; 0 turns one off). Every relaxed
+    solve stops early; on top of that it softens one part of the problem:
+
+    - ``early_stop``: nothing else (incomplete goal reaching, mostly);
+    - ``soft_obstacles``: obstacle and self-collision weights scaled by ``obstacle_scale``
+      (insufficient clearance, slight collision);
+    - ``free_drive``: the drive-direction constraint dropped and the smoothness and
+      arm-per-arc weights scaled by ``smooth_scale`` (cusps, an arm step where the base
+      stands: local non-smoothness);
+    - ``soft_curvature``: the turning-radius constraint dropped and its cost scaled by
+      ``curvature_scale`` (excessive base curvature);
+    - ``soft_joints``: the arm's position bounds widened by ``joint_slack_rad`` and the
+      excursion priced by ``joint_penalty`` V(q), and only the arm refined on the front
+      end's base path (partial joint-limit violation). Soft bounds alone gave no
+      violation in 45 relaxed plans of three paper scenes: the Z1's optimized
+      configurations keep >= 0.05 rad from every limit, nothing pulls past one. On the
+      front end's base path, which ends short of the IK's stand pose, the arm reaches
+      further: 5 of 15 plans stretched the elbow past its limit (0.02-0.15 rad).
+
+    Weights: ``soft_joints`` is doubled because only a third of its plans show the defect
+    it aims at (docs/DECISIONS.md has the mix measured on a paper run).
+    """
+
+    early_stop: float = 1.0
+    soft_obstacles: float = 1.0
+    free_drive: float = 1.0
+    soft_curvature: float = 1.0
+    soft_joints: float = 2.0
+
+    def __post_init__(self) -> None:
+        w = [getattr(self, k) for k in RELAXATIONS]
+        if any(not isinstance(x, (int, float)) or x < 0 for x in w) or sum(w) <= 0:
+            raise PlannerUserError(f"planner.relaxed.mix weights must be >= 0 with a positive sum, got {dict(zip(RELAXATIONS, w))}")
+
+    def probabilities(self):
+        import numpy as np
+
+        w = np.array([float(getattr(self, k)) for k in RELAXATIONS])
+        return w / w.sum()
+
+
 @dataclass
 class RelaxedMode:
     """Relaxed convergence for structured suboptimal trajectories (Appendix B).
 
     The same NLP, stopped early: an iteration cap drawn per task from
-    ``[max_iter_min, max_iter_max]``, a loose acceptable tolerance, a wall-time cap, and the
-    obstacle / smoothness weights scaled down by a factor drawn from ``weight_scale``.
+    ``[max_iter_min, max_iter_max]`` (``soft_max_iter`` for the softening relaxations, which
+    need iterations to move toward their softened optimum), a loose acceptable tolerance, a
+    wall-time cap, and the obstacle / smoothness weights scaled by a factor drawn from
+    ``weight_scale``; then one relaxation of ``mix`` softens a part of the problem
+    (``planner.backend.nlp.Softening``).
     """
 
     max_iter_min: int = 3
@@ -72,6 +123,24 @@ class RelaxedMode:
     # of 25 relaxed plans had no defect, against 5 of 25 with L-BFGS), so relaxed solves
     # stop a first-order (L-BFGS) run early, as REMANI-style relaxed convergence does
     hessian: str = "limited-memory"
+    mix: RelaxationMix = field(default_factory=RelaxationMix)
+    soft_max_iter: tuple[int, int] = (15, 60)
+    obstacle_scale: tuple[float, float] = (0.0, 0.05)
+    smooth_scale: tuple[float, float] = (0.0, 0.05)
+    curvature_scale: tuple[float, float] = (0.0, 0.1)
+    joint_slack_rad: float = 0.5  # the widest excursion a soft_joints solve may reach
+    joint_penalty: float = 1.0  # on the mean V(q) (rad^2) over the arm knots
+
+    def __post_init__(self) -> None:
+        for k in ("weight_scale", "obstacle_scale", "smooth_scale", "curvature_scale", "soft_max_iter"):
+            v = tuple(getattr(self, k))
+            if len(v) != 2 or not 0 <= v[0] <= v[1]:
+                raise PlannerUserError(f"planner.relaxed.{k} must be [lo, hi] with 0 <= lo <= hi, got {list(v)}")
+        if self.soft_max_iter[0] < 1:
+            raise PlannerUserError(f"planner.relaxed.soft_max_iter must be >= 1, got {list(self.soft_max_iter)}")
+        if self.joint_slack_rad < 0 or self.joint_penalty < 0:
+            raise PlannerUserError(f"planner.relaxed.joint_slack_rad and joint_penalty must be >= 0, got "
+                                   f"{self.joint_slack_rad}, {self.joint_penalty}")  # fmt: skip
 
 
 @dataclass

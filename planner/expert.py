@@ -11,12 +11,12 @@ from __future__ import annotations
 import math
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from planner.backend.nlp import SolveResult, TrajectoryNLP
-from planner.config import PlannerConfig
+from planner.backend.nlp import Softening, SolveResult, TrajectoryNLP
+from planner.config import RELAXATIONS, PlannerConfig, RelaxedMode
 from planner.frontend.hybrid_astar import APPROACH_CLEARANCE_M, FloorField, Footprint, approach_segment, hybrid_astar
 from planner.frontend.ik import WholeBodyIK
 from planner.frontend.reach import ReachMap
@@ -80,6 +80,31 @@ def _resample_path(path: np.ndarray, n: int) -> np.ndarray:
         return np.repeat(path[:1], n, axis=0)
     u = np.linspace(0, s[-1], n)
     return np.column_stack([np.interp(u, s, path[:, k]) for k in range(3)])
+
+
+def draw_relaxation(r: RelaxedMode, rng: np.random.Generator) -> tuple[int, float, Softening, dict]:
+    """(iteration cap, weight scale, softening, info) of one relaxed solve: a relaxation
+    drawn from ``r.mix`` (Appendix B's defect kinds, made by the optimizer itself: an
+    early stop, and one part of the problem softened into a weaker penalty or dropped).
+    ``info["relaxation"]`` names it (the dataset's ``planner_relaxation`` column)."""
+    kind = RELAXATIONS[int(rng.choice(len(RELAXATIONS), p=r.mix.probabilities()))]
+    lo, hi = (r.max_iter_min, r.max_iter_max) if kind == "early_stop" else r.soft_max_iter
+    it = int(rng.integers(lo, hi + 1))
+    scale = float(rng.uniform(*r.weight_scale))
+    if kind == "soft_obstacles":
+        soft = Softening(obstacle_scale=float(rng.uniform(*r.obstacle_scale)))
+    elif kind == "free_drive":
+        soft = Softening(smooth_scale=float(rng.uniform(*r.smooth_scale)), curvature_scale=float(rng.uniform(*r.smooth_scale)),
+                         free_drive=True)  # fmt: skip
+    elif kind == "soft_curvature":
+        soft = Softening(curvature_scale=float(rng.uniform(*r.curvature_scale)), free_curvature=True)
+    elif kind == "soft_joints":
+        soft = Softening(joint_slack_rad=r.joint_slack_rad, joint_penalty=r.joint_penalty, hold_base=True)
+    else:
+        soft = Softening()
+    info = {"relaxation": kind, "relaxed_max_iter": it, "relaxed_weight_scale": scale,
+            **{f"relaxed_{k}": v for k, v in asdict(soft).items() if v != getattr(Softening(), k)}}
+    return it, scale, soft, info
 
 
 class ExpertPlanner:
@@ -257,11 +282,10 @@ class ExpertPlanner:
             return self._failed(task, mode, f"frontend_failed:{reason}", t0, info)
         try:
             if mode == "relaxed":
-                r = self.cfg.relaxed
-                it = int(rng.integers(r.max_iter_min, r.max_iter_max + 1))
-                scale = float(rng.uniform(*r.weight_scale))
-                info.update(relaxed_max_iter=it, relaxed_weight_scale=scale)
-                sol = self.nlp.solve(scene.esdf, task.start_q, task.target_goal_points, guess, dur, mode="relaxed", max_iter=it, weight_scale=scale)
+                it, scale, soft, rinfo = draw_relaxation(self.cfg.relaxed, rng)
+                info.update(rinfo)
+                sol = self.nlp.solve(scene.esdf, task.start_q, task.target_goal_points, guess, dur, mode="relaxed", max_iter=it,
+                                     weight_scale=scale, soft=soft)  # fmt: skip
             else:
                 sol = self.nlp.solve(scene.esdf, task.start_q, task.target_goal_points, guess, dur)
         except Exception as e:  # noqa: BLE001

@@ -49,6 +49,57 @@ DENSE_STEP_M = 0.015  # no robot point moves more than this between exact collis
 DEFECTS = ("goal", "collision", "self_collision", "clearance", "non_smooth", "curvature", "slip", "joint_limit")
 
 
+@dataclass(frozen=True)
+class LabelParams:
+    """Every number the label rule uses (the module constants above are its defaults). A
+    dataset's manifest stores them (``labels.parameters``), so anyone can relabel its rows
+    with the same rule (``benchmarks/relabel_dataset.py``)."""
+
+    pos_tol_m: float = POS_TOL_M
+    rot_tol_rad: float = ROT_TOL_RAD
+    clearance_defect_m: float = CLEARANCE_DEFECT_M
+    slip_tol: float = SLIP_TOL
+    kappa_max_per_m: float = 2.0  # the robot file's kappa_max (label_params(robot) fills it)
+    kappa_tol_per_m: float = KAPPA_TOL
+    min_segment_m: float = MIN_SEGMENT_M
+    joint_tol_rad: float = JOINT_TOL_RAD
+    non_smooth_min_m: float = NON_SMOOTH_MIN_M
+    kink_ratio: float = KINK_RATIO
+    kink_min_step_m: float = KINK_MIN_STEP_M
+    dense_step_m: float = DENSE_STEP_M
+
+    @classmethod
+    def for_robot(cls, robot: RobotModel) -> "LabelParams":
+        return cls(kappa_max_per_m=float(robot.kappa_max))
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+#: how each parameter enters the rule, for the manifest (a reader needs no code to apply it)
+LABEL_RULE = {
+    "goal": "ee_pos_error_m >= pos_tol_m or ee_rot_error_rad >= rot_tol_rad (tool frame at the last waypoint)",
+    "collision": "python-fcl collision of the robot hulls (labels.robot_hulls) with the scene's convex pieces anywhere "
+                 "along the chunk, interpolated so no robot point moves more than dense_step_m between checks "
+                 "(base on unicycle arcs between waypoints, arm joints linear)",
+    "self_collision": "python-fcl collision of a self-collision pair of the robot file at a waypoint",
+    "clearance": "collision-free and the exact minimum robot-scene distance along the chunk < clearance_defect_m",
+    "non_smooth": "some collision sphere has a second difference |p_{i+2} - 2 p_{i+1} + p_i| >= non_smooth_min_m and "
+                  ">= kink_ratio x max(its two steps |p_{i+1} - p_i|, |p_{i+2} - p_{i+1}|, kink_min_step_m)",
+    "curvature": "on waypoint segments moving >= min_segment_m, |dtheta| / |dxy| > kappa_max_per_m + kappa_tol_per_m; "
+                 "a heading change > kappa_max_per_m x min_segment_m on a segment that does not move is an in-place turn "
+                 "(infinite curvature)",
+    "slip": "on waypoint segments moving >= min_segment_m, the lateral-slip ratio of eq. slip_reward "
+            "(dx sin(theta_mid) - dy cos(theta_mid))^2 / |dxy|^2 > slip_tol",
+    "joint_limit": "an arm joint beyond the robot file's position limits by more than joint_tol_rad at a waypoint",
+    "success": "no goal, collision, self_collision, curvature, slip or joint_limit defect (Appendix B)",
+    "quality": "high = the optimizer converged and no defect; suboptimal rows (relaxed plans) have at least one defect",
+    "geometry": "robot: one convex hull per body (labels.robot_hulls, body frame; the base deck box and the riser are one "
+                "hull, so clearances near the base are up to a few cm below the exact gap); scene: the convex pieces "
+                "of the scene (procedural scenes are regenerated from scenes.parquet's seed)",
+}
+
+
 @dataclass
 class TrajectoryMetrics:
     success: bool
@@ -84,6 +135,20 @@ class Checker:
         self.rcm = rcm
 
 
+def robot_hulls(checker_or_robot) -> dict:
+    """The labeller's robot geometry for the manifest: per body of ``robot.bodies``, the
+    convex hull's vertices in the body frame (m) and faces, as python-fcl gets them."""
+    rcm = checker_or_robot.rcm if isinstance(checker_or_robot, Checker) else Checker(checker_or_robot, None).rcm
+    return {"frame": "body frame of each robot body (planner.robot.kinematics.body_transforms)", "unit": "m",
+            "bodies": {b: {"vertices": np.round(h.vertices, 9).tolist(), "faces": h.faces.tolist()}
+                       for b, h in zip(rcm.robot.bodies, rcm.hulls)}}
+
+
+def labels_manifest_entry(robot: RobotModel) -> dict:
+    """``manifest.labels``: the label rule, its parameters and the robot geometry it checks."""
+    return {"parameters": LabelParams.for_robot(robot).as_dict(), "rule": dict(LABEL_RULE), "robot_hulls": robot_hulls(robot)}
+
+
 def rotation_error(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Geodesic angle (rad) between two rotations."""
     c = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
@@ -96,33 +161,34 @@ def path_lengths(q: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(d[:, :2], axis=1).sum()), float(np.abs(d[:, 3:]).sum())
 
 
-def smoothness(robot: RobotModel, q: np.ndarray) -> tuple[float, float]:
+def smoothness(robot: RobotModel, q: np.ndarray, params: LabelParams | None = None) -> tuple[float, float]:
     """(mean per-step squared sphere second difference (m^2; the positive smooth term),
     kink ratio): ``q`` [H >= 3, 9]."""
     P = K.sphere_centers(robot, q)  # [H, S, 3]
     dd2 = C.sphere_second_differences(P)
-    return float(dd2.mean()), kink_ratio(P, dd2)
+    return float(dd2.mean()), kink_ratio(P, dd2, params)
 
 
-def kink_ratio(P: np.ndarray, dd2: np.ndarray | None = None) -> float:
+def kink_ratio(P: np.ndarray, dd2: np.ndarray | None = None, params: LabelParams | None = None) -> float:
     """Largest ``|second difference| / step`` over the sphere paths ``P`` [H, S, 3] where
     the second difference is at least NON_SMOOTH_MIN_M (0 when none is): ``KINK_RATIO``.
     ``dd2``: ``sphere_second_differences(P)`` when the caller has it already."""
+    lp = params or LabelParams()
     dd = np.sqrt(C.sphere_second_differences(P) if dd2 is None else dd2)  # [H-2, S]
     step = np.linalg.norm(np.diff(P, axis=0), axis=-1)  # [H-1, S]
-    ratio = dd / np.maximum(np.maximum(step[1:], step[:-1]), KINK_MIN_STEP_M)
-    big = dd >= NON_SMOOTH_MIN_M
+    ratio = dd / np.maximum(np.maximum(step[1:], step[:-1]), lp.kink_min_step_m)
+    big = dd >= lp.non_smooth_min_m
     return float(ratio[big].max()) if big.any() else 0.0
 
 
-def base_violations(robot: RobotModel, q: np.ndarray) -> tuple[float, float]:
+def base_violations(robot: RobotModel, q: np.ndarray, min_segment_m: float = MIN_SEGMENT_M) -> tuple[float, float]:
     """(max curvature, max slip ratio) over segments that move at least MIN_SEGMENT_M."""
     dx, dy, mid, dth = C.base_deltas(q[:, 0], q[:, 1], q[:, 2])
     ds = np.hypot(dx, dy)
-    moving = ds >= MIN_SEGMENT_M
+    moving = ds >= min_segment_m
     kappa = C.curvature(dx, dy, dth)
     # a heading change while standing still is an in-place turn: infinite curvature
-    still_turning = (~moving) & (np.abs(dth) > robot.kappa_max * MIN_SEGMENT_M + 1e-9)
+    still_turning = (~moving) & (np.abs(dth) > robot.kappa_max * min_segment_m + 1e-9)
     kmax = float(kappa[moving].max()) if moving.any() else 0.0
     if still_turning.any():
         kmax = math.inf
@@ -147,39 +213,41 @@ def self_collision(checker: Checker, q: np.ndarray) -> bool:
 
 
 def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goal_points: np.ndarray, target_T: np.ndarray,
-                        checker: Checker | None = None) -> TrajectoryMetrics:  # fmt: skip
-    """Metrics and success of a trajectory ``[H, 9]`` (world frame) for a target pose."""
+                        checker: Checker | None = None, params: LabelParams | None = None) -> TrajectoryMetrics:  # fmt: skip
+    """Metrics and success of a trajectory ``[H, 9]`` (world frame) for a target pose.
+    ``params``: the rule's numbers (default: this module's, with the robot's kappa_max)."""
+    lp = params or LabelParams.for_robot(robot)
     q = robot.check_q(q_traj, name="q_traj").reshape(-1, 9).copy()
     q[:, 2] = np.unwrap(q[:, 2])
     checker = checker or Checker(robot, world)
     T_end = K.tool_pose(robot, q[-1])
     pos_err = float(np.linalg.norm(T_end[:3, 3] - target_T[:3, 3]))
     rot_err = rotation_error(T_end[:3, :3], target_T[:3, :3])
-    motion = world.check_motion(checker.rcm, q, max_step=DENSE_STEP_M, compute_distance=True)
+    motion = world.check_motion(checker.rcm, q, max_step=lp.dense_step_m, compute_distance=True)
     selfc = self_collision(checker, q)
-    jl = bool(np.any(q[:, 3:] < robot.arm_lower - JOINT_TOL_RAD) or np.any(q[:, 3:] > robot.arm_upper + JOINT_TOL_RAD))
+    jl = bool(np.any(q[:, 3:] < robot.arm_lower - lp.joint_tol_rad) or np.any(q[:, 3:] > robot.arm_upper + lp.joint_tol_rad))
     lb, la = path_lengths(q)
-    sm_mean, kink = smoothness(robot, q) if len(q) >= 3 else (0.0, 0.0)
-    kmax, smax = base_violations(robot, q)
+    sm_mean, kink = smoothness(robot, q, lp) if len(q) >= 3 else (0.0, 0.0)
+    kmax, smax = base_violations(robot, q, lp.min_segment_m)
     defects = []
-    if pos_err >= POS_TOL_M or rot_err >= ROT_TOL_RAD:
+    if pos_err >= lp.pos_tol_m or rot_err >= lp.rot_tol_rad:
         defects.append("goal")
     if not motion.collision_free:
         defects.append("collision")
     if selfc:
         defects.append("self_collision")
-    if motion.collision_free and motion.min_distance < CLEARANCE_DEFECT_M:
+    if motion.collision_free and motion.min_distance < lp.clearance_defect_m:
         defects.append("clearance")
-    if kink >= KINK_RATIO:
+    if kink >= lp.kink_ratio:
         defects.append("non_smooth")
-    if kmax > robot.kappa_max + KAPPA_TOL:
+    if kmax > lp.kappa_max_per_m + lp.kappa_tol_per_m:
         defects.append("curvature")
-    if smax > SLIP_TOL:
+    if smax > lp.slip_tol:
         defects.append("slip")
     if jl:
         defects.append("joint_limit")
     dynamic_ok = not ({"curvature", "slip", "joint_limit"} & set(defects))
-    success = pos_err < POS_TOL_M and rot_err < ROT_TOL_RAD and motion.collision_free and not selfc and dynamic_ok
+    success = pos_err < lp.pos_tol_m and rot_err < lp.rot_tol_rad and motion.collision_free and not selfc and dynamic_ok
     return TrajectoryMetrics(success, pos_err, rot_err, not motion.collision_free, selfc, float(motion.min_distance), jl,
                              lb, la, sm_mean, kmax, smax, defects)  # fmt: skip
 
@@ -192,8 +260,13 @@ class Label:
     converged: bool
 
 
-def label(robot: RobotModel, world, q_traj: np.ndarray, task, converged: bool, checker: Checker | None = None) -> Label:
-    """High quality = the optimizer converged and the trajectory has no defect (Appendix B)."""
-    m = evaluate_trajectory(robot, world, q_traj, task.target_goal_points, task.target_T, checker)
+def label(robot: RobotModel, world, q_traj: np.ndarray, task, converged: bool, checker: Checker | None = None,
+          params: LabelParams | None = None) -> Label:  # fmt: skip
+    """High quality = the optimizer converged and the trajectory has no defect (Appendix B).
+
+    A plan that did not converge but has no defect is labelled "suboptimal" here (by its
+    solver status); the generator keeps such plans out of the dataset, so every stored
+    suboptimal row shows at least one defect (``datagen.generate.worker``)."""
+    m = evaluate_trajectory(robot, world, q_traj, task.target_goal_points, task.target_T, checker, params)
     high = converged and m.success and not m.defects
     return Label("high" if high else "suboptimal", list(m.defects), m, bool(converged))

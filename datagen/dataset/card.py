@@ -15,6 +15,30 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
+def _value_coverage(manifest: dict, stats: dict) -> list[str]:
+    """What the critic sees: the sigma of every raw reward component over the normalization
+    split (0 = a term it cannot learn from) and the suboptimal rows by defect."""
+    norm = manifest["reward_normalization"]
+    feats = stats.get("splits", {}).get(norm["split"], {}).get("features", {})
+    lines = ["", f"Raw reward components over `{norm['split']}` (Appendix A; sigma 0 would make a term invisible to the critic):", "",
+             "| component | weight | mu | sigma | min | max |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for k, w, mu, sd in zip(norm["keys"], norm["weights"], norm["mu"], norm["sigma"]):
+        f = feats.get(f"reward_{k}_raw", {})
+        flag = " (constant!)" if not sd > 0 else ""
+        lines.append(f"| `{k}`{flag} | {w} | {_fmt(mu)} | {_fmt(sd)} | {_fmt(f.get('min', float('nan')))} | {_fmt(f.get('max', float('nan')))} |")
+    e = manifest["splits"].get("rl")
+    n_sub = e["quality"].get("suboptimal", 0) if e else 0
+    if n_sub:
+        lines += ["", f"`rl` defects ({n_sub} suboptimal rows; a row can show several; high-quality rows have none):", "",
+                  "| defect | rows | share of suboptimal |", "| --- | ---: | ---: |"]
+        lines += [f"| `{k}` | {v} | {v / n_sub:.1%} |" for k, v in sorted(e["defects"].items(), key=lambda kv: -kv[1])]
+    if manifest.get("labels"):
+        p = manifest["labels"]["parameters"]
+        lines += ["", "Label rule parameters (`manifest.json` labels, with the rule in words and the robot hulls it checks): "
+                  + ", ".join(f"{k} {_fmt(v)}" for k, v in p.items())]
+    return lines
+
+
 def render_card(manifest: dict, stats: dict, data_bytes: int) -> str:
     """Markdown card: what the dataset is, how it was made, sizes, quality mix, loading."""
     splits = manifest["splits"]
@@ -49,6 +73,7 @@ def render_card(manifest: dict, stats: dict, data_bytes: int) -> str:
             defects = ", ".join(f"{k} {v}" for k, v in e["defects"].items()) or "-"
             lines.append(f"| `{s}` | {_SPLIT_MEANING[s]} | {e['rows']} | {len(e['shards'])} | {e.get('scenes', 0)} | "
                          f"{e['quality'].get('high', 0)} | {e['quality'].get('suboptimal', 0)} | {defects} |")
+    lines += _value_coverage(manifest, stats)
     lines += ["", f"{total_rows} rows; {data_bytes / 2**20:.1f} MiB in all "
               f"({data_bytes / max(total_rows, 1) / 1000:.1f} kB per transition, Parquet + MCAP shards).", ""]
     if first_split in stats.get("splits", {}):

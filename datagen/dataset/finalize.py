@@ -138,7 +138,7 @@ def write_scene_table(root: Path, scenes: list[dict], shards: dict[str, list[Pat
 
 
 def finalize_dataset(root: Path, *, config: dict, robot: dict, seeds: dict, dims: dict[str, int], scenes: list[dict],
-                     options, reward_split: str = "rl", merged_from: list[dict] | None = None) -> dict:
+                     options, reward_split: str = "rl", merged_from: list[dict] | None = None, labels: dict | None = None) -> dict:
     """Finish the dataset at ``root`` from the shards on disk; returns the manifest."""
     from datagen.dataset.card import render_card
 
@@ -178,6 +178,8 @@ def finalize_dataset(root: Path, *, config: dict, robot: dict, seeds: dict, dims
         "splits": splits, "features": features(dims), "reward_normalization": norm,
         "scene_table": {"path": SCENES_PATH, "count": len(scenes)}, "stats_path": STATS_PATH, "card_path": CARD_PATH,
     }
+    if labels is not None:  # the label rule, its parameters and the robot geometry (planner.quality)
+        manifest["labels"] = labels
     if merged_from is not None:
         manifest["merged_from"] = merged_from
     with atomic_path(root / CARD_PATH) as tmp:

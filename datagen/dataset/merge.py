@@ -171,7 +171,8 @@ def merge(inputs: list[str | Path], out: str | Path) -> dict:
         manifest = finalize_dataset(
             tmp, config={"merged": [m["config"] for m in manifests]}, robot=manifests[0]["robot"],
             seeds={"merged": [m["seeds"] for m in manifests]}, dims=manifests[0]["dims"], scenes=scenes,
-            options=options, reward_split=manifests[0]["reward_normalization"]["split"], merged_from=merged_from)
+            options=options, reward_split=manifests[0]["reward_normalization"]["split"], merged_from=merged_from,
+            labels=manifests[0].get("labels") if all(m.get("labels") == manifests[0].get("labels") for m in manifests) else None)
         tmp.rename(out)
         return manifest
     except BaseException:

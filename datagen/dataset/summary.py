@@ -10,7 +10,7 @@ import numpy as np
 import pyarrow as pa
 
 from datagen.dataset.layout import MANIFEST_PATH, SPLITS
-from datagen.dataset.reader import load_manifest, read_table, shard_files
+from datagen.dataset.reader import load_manifest, open_parquet, read_table, shard_files
 from datagen.errors import DatagenError
 from datagen.rewards_norm import REWARD_KEYS
 
@@ -18,7 +18,7 @@ METRICS = ("ee_pos_error_m", "ee_rot_error_rad", "min_clearance_m", "joint_limit
            "arm_path_length_rad", "smoothness", "max_curvature_per_m")
 REWARDS = [f"reward_{k}_raw" for k in REWARD_KEYS] + ["reward"]
 _COLUMNS = ["split", "scene_id", "quality", "defects", "success", "in_collision", "planner_status", "planner_mode",
-            "planner_iterations", "planner_solve_time_s", *METRICS, *REWARDS]
+            "planner_relaxation", "planner_iterations", "planner_solve_time_s", *METRICS, *REWARDS]
 
 
 def _dist(x: np.ndarray) -> dict:
@@ -40,14 +40,22 @@ def load_rows(root: Path) -> pa.Table:
     shards = shard_files(root)
     if not shards:
         raise DatagenError(f"{root} is not a dataset: no shards under data/<split>/")
-    return pa.concat_tables([read_table(p, _COLUMNS) for ps in shards.values() for p in ps])
+    tables = []
+    for p in (p for ps in shards.values() for p in ps):
+        names = set(open_parquet(p).schema_arrow.names)
+        t = read_table(p, [c for c in _COLUMNS if c in names])
+        if "planner_relaxation" not in names:  # written before the column existed
+            t = t.append_column("planner_relaxation", pa.array(["unknown"] * t.num_rows))
+        tables.append(t.select(_COLUMNS))
+    return pa.concat_tables(tables)
 
 
 def summarize(root: Path) -> dict:
     """Counts by split, quality and defect; reward, planner and metric distributions."""
     t = load_rows(root)
     cols = {c: t.column(c).to_numpy(zero_copy_only=False) if c != "defects" else t.column(c).to_pylist() for c in _COLUMNS}
-    out = {"dataset": str(root), "finished": (Path(root) / MANIFEST_PATH).exists(), "rows": t.num_rows, "splits": {}}
+    out = {"dataset": str(root), "finished": (Path(root) / MANIFEST_PATH).exists(), "rows": t.num_rows, "splits": {},
+           "warnings": []}
     for split in SPLITS:
         sel = cols["split"] == split
         if not sel.any():
@@ -59,15 +67,34 @@ def summarize(root: Path) -> dict:
             "defects": dict(sorted(defects.items())),
             "success_rate": float(cols["success"][sel].mean()),
             "collision_rate": float(cols["in_collision"][sel].mean()),
+            "suboptimal_defects": _suboptimal_defects(cols, sel),
             "planner": {"status": dict(Counter(cols["planner_status"][sel].tolist()).most_common()),
                         "mode": dict(sorted(Counter(cols["planner_mode"][sel].tolist()).items())),
+                        "relaxation": dict(sorted(Counter(cols["planner_relaxation"][sel & (cols["quality"] == "suboptimal")]
+                                                          .tolist()).items())),
                         "iterations": _dist(cols["planner_iterations"][sel]),
                         "solve_time_s": _dist(cols["planner_solve_time_s"][sel])},
             "rewards": {c: _dist(cols[c][sel]) for c in REWARDS},
             "metrics": {c: _dist(cols[c][sel]) for c in METRICS},
             "scenes": dict(sorted(Counter(cols["scene_id"][sel].tolist()).items())),
         }
+    rl = out["splits"].get("rl")
+    if rl:  # a constant component teaches the critic nothing (its normalized value is 0 everywhere)
+        for c in REWARDS[:-1]:
+            if not rl["rewards"][c]["std"] > 0:
+                out["warnings"].append(f"{c} is constant over the rl split (sigma 0): the critic learns nothing from it")
     return out
+
+
+def _suboptimal_defects(cols: dict, sel: np.ndarray) -> dict:
+    """Per defect: suboptimal rows that show it, and their share of the split's suboptimal
+    rows (a row with several defects counts once for each); ``none``: rows with no defect."""
+    rows = [ds for ds, s, q in zip(cols["defects"], sel, cols["quality"]) if s and q == "suboptimal"]
+    n = len(rows)
+    counts = Counter(d for ds in rows for d in ds)
+    counts["none"] = sum(1 for ds in rows if not ds)
+    return {"rows": n, "counts": dict(sorted(counts.items())),
+            "share": {k: v / n for k, v in sorted(counts.items())} if n else {}}
 
 
 def format_summary(s: dict) -> str:
@@ -78,7 +105,13 @@ def format_summary(s: dict) -> str:
         d = ", ".join(f"{k} {v}" for k, v in e["defects"].items()) or "none"
         st = e["planner"]["solve_time_s"]
         it = e["planner"]["iterations"]
-        lines += [f"\n[{split}] {e['rows']} rows in {len(e['scenes'])} scenes: {q}; defects: {d}",
+        sd = e["suboptimal_defects"]
+        lines += [f"\n[{split}] {e['rows']} rows in {len(e['scenes'])} scenes: {q}; defects: {d}"]
+        if sd["rows"]:
+            lines.append(f"  suboptimal rows by defect ({sd['rows']}): "
+                         + ", ".join(f"{k} {v} ({sd['share'][k]:.0%})" for k, v in sd["counts"].items()))
+            lines.append("  suboptimal rows by relaxation: " + ", ".join(f"{k} {v}" for k, v in e["planner"]["relaxation"].items()))
+        lines += [
                   f"  success {e['success_rate']:.1%}, collision {e['collision_rate']:.1%}",
                   f"  planner status: " + ", ".join(f"{k} {v}" for k, v in e["planner"]["status"].items()),
                   f"  solve time s: p50 {st['p50']:.3g}, p90 {st['p90']:.3g}, p99 {st['p99']:.3g}, max {st['max']:.3g}",
@@ -86,11 +119,53 @@ def format_summary(s: dict) -> str:
                   "  " + "component".ljust(22) + "mean".rjust(11) + "std".rjust(11) + "min".rjust(11) + "max".rjust(11)]
         for k, v in {**e["rewards"], **e["metrics"]}.items():
             lines.append("  " + k.ljust(22) + "".join(f"{v[x]:11.4g}" for x in ("mean", "std", "min", "max")))
+    lines += [f"\nwarning: {w}" for w in s.get("warnings", [])]
     return "\n".join(lines)
 
 
+def plot_reward_coverage(t: pa.Table, out_dir: Path, plt) -> list[Path]:
+    """Value coverage: per split, one figure per raw reward component and the normalized
+    total, its distribution by quality (left) and by defect (right; a row with several
+    defects is in each of their histograms). A component the critic cannot learn from
+    shows as one spike; a defect whose rows sit where the high-quality ones do is a
+    contrast the reward does not see. -> ``rewards_<split>_<column>.png``."""
+    split = t.column("split").to_numpy(zero_copy_only=False)
+    quality = t.column("quality").to_numpy(zero_copy_only=False)
+    defects = t.column("defects").to_pylist()
+    written = []
+    for s in SPLITS:
+        sel = split == s
+        if not sel.any():
+            continue
+        ds = [d for d, k in zip(defects, sel) if k]
+        kinds = sorted({d for row in ds for d in row})
+        q = quality[sel]
+        for c in REWARDS:
+            x = t.column(c).to_numpy(zero_copy_only=False).astype(np.float64)[sel]
+            lo, hi = float(x.min()), float(x.max())
+            bins = np.linspace(lo, hi if hi > lo else lo + 1e-12, 41)
+            fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), sharex=True)
+            for name in ("high", "suboptimal"):
+                if (q == name).any():
+                    a.hist(x[q == name], bins=bins, alpha=0.55, label=f"{name} ({int((q == name).sum())})")
+            a.set_title(f"{s}: {c} by quality (sigma {x.std():.3g})"), a.set_xlabel(c), a.set_ylabel("rows"), a.legend()
+            if (q == "high").any():
+                b.hist(x[q == "high"], bins=bins, histtype="step", color="k", label="high (no defect)")
+            for d in kinds:
+                m = np.array([d in row for row in ds])
+                b.hist(x[m], bins=bins, histtype="step", linewidth=1.5, label=f"{d} ({int(m.sum())})")
+            b.set_title(f"{s}: {c} by defect"), b.set_xlabel(c), b.legend(fontsize=7)
+            fig.tight_layout()
+            path = out_dir / f"rewards_{s}_{c}.png"
+            fig.savefig(path, dpi=80)
+            plt.close(fig)
+            written.append(path)
+    return written
+
+
 def plot_summary(root: Path, out_dir: Path) -> list[Path]:
-    """PNG histograms (solve time, iterations, rewards, metrics) and a per-scene bar chart."""
+    """PNG histograms (solve time, iterations, rewards, metrics), the reward coverage by
+    quality and defect per split (``plot_reward_coverage``) and a per-scene bar chart."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -112,6 +187,7 @@ def plot_summary(root: Path, out_dir: Path) -> list[Path]:
         fig.savefig(out_dir / f"hist_{c}.png", dpi=80)
         plt.close(fig)
         written.append(out_dir / f"hist_{c}.png")
+    written += plot_reward_coverage(t, out_dir, plt)
     scenes = t.column("scene_id").to_numpy(zero_copy_only=False)
     quality = t.column("quality").to_numpy(zero_copy_only=False)
     ids = sorted(set(scenes.tolist()))

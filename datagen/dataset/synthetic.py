@@ -97,6 +97,7 @@ def make_synthetic_rows(n: int, split: str, rng: np.random.Generator, dims: dict
             "reward_colli_raw": -abs(rng.normal(0.05, 0.05)), "reward_smooth_raw": -abs(rng.normal(0.01, 0.005)),
             "reward_joint_raw": -abs(rng.normal(0.0, 0.01)), "reward": 0.0, "done": True,
             "planner_mode": "converged" if quality == "high" else "relaxed",
+            "planner_relaxation": "none" if quality == "high" else "early_stop",
             "planner_status": "Solve_Succeeded" if quality == "high" else "Maximum_Iterations_Exceeded",
             "planner_iterations": int(rng.integers(10, 200)), "planner_solve_time_s": float(rng.gamma(2.0, 0.08)),
             "planner_cost": float(rng.gamma(2.0, 1.0)), "planner_constraint_violation": float(abs(rng.normal(0, 1e-6))),

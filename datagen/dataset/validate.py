@@ -90,7 +90,8 @@ def _schema(c: Check, root: Path, m: dict, shards: dict) -> str:
 
 
 def _rows(c: Check, root: Path, m: dict, shards: dict, box: dict) -> str:
-    """Per-row rules: split, enums, finite values, first waypoint, reward, row counts."""
+    """Per-row rules: split, enums, finite values, first waypoint, reward, row counts, done and
+    the defects of each quality (``label_rule_problems``)."""
     schema, dims = row_schema(), m["dims"]
     floats = [col for col in schema.columns if col.dtype in ("float32", "float64")]
     ids, tasks, scenes = defaultdict(list), defaultdict(set), defaultdict(set)
@@ -126,11 +127,43 @@ def _rows(c: Check, root: Path, m: dict, shards: dict, box: dict) -> str:
                 c.problems.append(f"{rel}: episode {eids[bad[0]]}: reward {got[bad[0]]!r} != normalized total {want[bad[0]]!r}")
             if split == "il" and set(t.column("quality").to_pylist()) - {"high"}:
                 c.problems.append(f"{rel}: the il split must hold high-quality rows only")
+            c.problems += [f"{rel}: {x}" for x in label_rule_problems(t)]
             ids[split] += eids
             tasks[split] |= set(t.column("task_id").to_pylist())
             scenes[split] |= set(t.column("scene_id").to_pylist())
     box.update(ids=ids, tasks=tasks, scenes=scenes)
     return f"{total} rows"
+
+
+def label_rule_problems(t) -> list[str]:
+    """The row rules of the labels and of ``done`` (row schema): every row is a complete
+    one-chunk episode (``done`` true); a suboptimal row shows at least one defect and a
+    high-quality row none."""
+    out = []
+    eids = t.column("episode_id").to_pylist()
+    done = t.column("done").to_pylist()
+    quality, defects = t.column("quality").to_pylist(), t.column("defects").to_pylist()
+    bad = [e for e, d in zip(eids, done) if d is not True]
+    if bad:
+        out.append(f"{len(bad)} rows with done false (every row is a whole one-chunk episode), e.g. episode {bad[0]}")
+    for q, rule, what in (("suboptimal", lambda ds: not ds, "no defect"), ("high", lambda ds: bool(ds), "defects")):
+        bad = [e for e, qq, ds in zip(eids, quality, defects) if qq == q and rule(ds)]
+        if bad:
+            out.append(f"{len(bad)} {q} rows with {what}, e.g. episode {bad[0]}")
+    return out
+
+
+def constant_reward_components(norm: dict) -> list[str]:
+    """Raw reward components with sigma == 0 over the normalization split: a term the
+    critic can learn nothing from (its normalized value is 0 on every row)."""
+    return [k for k, sd in zip(norm["keys"], norm["sigma"]) if not sd > 0]
+
+
+def _reward_variation(c: Check, m: dict) -> str:
+    norm = m["reward_normalization"]
+    for k in constant_reward_components(norm):
+        c.problems.append(f"reward component {k!r} is constant over the {norm['split']} split (sigma 0)")
+    return f"sigma > 0 for all {len(norm['keys'])} components over {norm['split']}"
 
 
 def split_problems(ids: dict, tasks: dict, scenes: dict) -> list[str]:
@@ -212,8 +245,9 @@ def _mcap(c: Check, root: Path, m: dict) -> str:
     return f"{n} files"
 
 
-def validate(root: str | Path) -> list[Check]:
-    """Run every check on the dataset at ``root``."""
+def validate(root: str | Path, strict: bool = False) -> list[Check]:
+    """Run every check on the dataset at ``root``; ``strict`` adds the checks a dataset for
+    offline RL must also pass (every reward component varies over the rl split)."""
     root = Path(root)
     if not root.is_dir():
         raise DatagenError(f"{root} is not a directory")
@@ -238,6 +272,8 @@ def validate(root: str | Path) -> list[Check]:
     else:
         checks.append(_run("statistics match the rows", _stats, root, m, shards))
     checks.append(_run("mcap", _mcap, root, m))
+    if strict:
+        checks.append(_run("strict: every reward component varies", _reward_variation, m))
     return checks
 
 

@@ -97,8 +97,9 @@ class DatasetWriter:
 
     def __init__(self, out_dir: str | Path, config: dict, robot_info: dict, scenes: Sequence[dict], *,
                  dims: dict[str, int] | None = None, seeds: dict | None = None, spheres: SphereModel | None = None,
-                 options: WriteOptions | None = None):
+                 options: WriteOptions | None = None, labels: dict | None = None):
         self.root = Path(out_dir)
+        self.labels = labels  # the manifest's ``labels`` (planner.quality.labels_manifest_entry), if known
         self.config, self.robot_info = config, dict(robot_info)
         self.dims = dict(row_schema().default_dims(), **(dims or {}))
         self.seeds = dict(seeds or {})
@@ -171,6 +172,6 @@ class DatasetWriter:
 
         manifest = finalize_dataset(self.root, config=self.config, robot=self.robot_info, seeds=self.seeds,
                                     dims=self.dims, scenes=list(self.scenes.values()), options=self.options,
-                                    reward_split=reward_stats_split)
+                                    reward_split=reward_stats_split, labels=self.labels)
         (self.root / PROGRESS_PATH).unlink(missing_ok=True)
         return manifest

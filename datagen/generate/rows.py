@@ -1,5 +1,10 @@
 """One dataset row from a task, its plan and its label (schema: ``datasets/schema/row_schema.json``).
 
+Every row is a complete one-chunk episode (``done`` is always true): the chunk is the
+whole planned trajectory from the start to the target, and the paper's protocol executes
+one chunk to its end and scores it, so s' is terminal whether the chunk succeeded or not
+(a bootstrap from s' would query the critic where no transition of D_RL starts).
+
 The chunk is stored as float32; the rewards and the next observation are computed from
 those stored values (cast back to float64), so a reader recomputing them from the row
 gets the same numbers. Metrics and the success flag are the labeller's (computed on the
@@ -60,6 +65,13 @@ def joint_limit_violation_rad(robot, q: np.ndarray) -> float:
     return float(np.sqrt(np.max(joint_violation(q[:, 3:], robot.arm_lower, robot.arm_upper))))
 
 
+def relaxation_of(plan) -> str:
+    """The relaxation a relaxed plan was made with (``planner.config.RELAXATIONS``), or
+    ``"none"`` for a converged-mode plan."""
+    info = getattr(plan, "info", None) or {}
+    return str(info.get("relaxation", "none")) if plan.mode == "relaxed" else "none"
+
+
 def build_row(robot, scene, task, plan, label, chunk, stored: np.ndarray, *, split: str, episode_id: str,
               obs: ObservationBuilder, obs_rng: np.random.Generator, timings: dict[str, float]) -> dict[str, Any]:
     """The full row dict (``reward`` is a placeholder: the writer's finalize fills it)."""
@@ -78,8 +90,9 @@ def build_row(robot, scene, task, plan, label, chunk, stored: np.ndarray, *, spl
         "success": success,
         "start_q": np.asarray(task.start_q, np.float64), "target_pos": task.target_pos,
         "target_quat_wxyz": task.target_quat_wxyz, "target_goal_points": np.asarray(task.target_goal_points, np.float64),
-        "action": action, "resample_mode": chunk.mode, **o, **o_next, **rw.as_row(), "reward": 0.0, "done": success,
-        "planner_mode": str(plan.mode), "planner_status": str(plan.status), "planner_iterations": int(plan.iterations),
+        "action": action, "resample_mode": chunk.mode, **o, **o_next, **rw.as_row(), "reward": 0.0,
+        "done": True,  # every row is a whole one-chunk episode (row schema, docs/DECISIONS.md)
+        "planner_mode": str(plan.mode), "planner_relaxation": relaxation_of(plan), "planner_status": str(plan.status), "planner_iterations": int(plan.iterations),
         "planner_solve_time_s": float(plan.solve_time_s), "planner_cost": _finite(plan.cost, -1.0),
         "planner_constraint_violation": _finite(plan.constraint_violation, -1.0),
     }

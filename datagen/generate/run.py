@@ -247,6 +247,7 @@ def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Pa
     """Shards, scenes and the manifest from the committed units (idempotent)."""
     from datagen.dataset.layout import mcap_path, parquet_path
     from datagen.dataset.manifest import robot_info_from_file
+    from planner.quality import labels_manifest_entry
     from datagen.dataset.mcap_writer import SphereModel
     from datagen.dataset.writer import DatasetWriter, WriteOptions
     from planner.robot import load_robot
@@ -264,7 +265,8 @@ def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Pa
     writer = DatasetWriter(out, pipeline.identity(), robot_info_from_file(robot_file()), scene_entries, dims={"H": g.horizon},
                            seeds=seeds, spheres=SphereModel.from_robot(robot),
                            options=WriteOptions(max_shard_rows=max(g.rows_per_shard, 64), row_group_rows=min(64, g.rows_per_shard),
-                                                write_mcap=g.write_mcap))
+                                                write_mcap=g.write_mcap),
+                           labels=labels_manifest_entry(robot) if g.labeller == "planner.quality:label" else None)
     for split in ("il", "rl", "seen", "unseen"):
         n = 0
         for k, table in enumerate(_shard_tables(pipeline, streams, work, split)):

@@ -33,7 +33,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from datagen.generate.config import Pipeline
-from datagen.generate.rows import build_row, is_meaningful, make_chunk, metrics_dict
+from datagen.generate.rows import build_row, is_meaningful, make_chunk, metrics_dict, relaxation_of
 from datagen.generate.units import Unit, candidate_seed, seed_int, task_id
 
 UNIT_META_KEY = b"datagen_generate_unit"
@@ -177,8 +177,13 @@ def run_candidate(ctx: WorkerContext, unit: Unit, i: int, timings: Counter) -> t
     m = metrics_dict(lab.metrics)
     rec.update(status=str(plan.status), mode=unit.mode, quality=str(lab.quality), defects=sorted(map(str, lab.defects)),
                iterations=int(plan.iterations), solve_time_s=float(plan.solve_time_s))
+    if unit.mode == "relaxed":
+        rec["relaxation"] = relaxation_of(plan)
     if unit.stream == "rl_sub":
-        ok = lab.quality == "suboptimal" and is_meaningful(plan, m, cfg.suboptimal_max_goal_error_m, cfg.suboptimal_min_motion_m)
+        # a relaxed plan that passes every check is kept out: "suboptimal" by solver status
+        # alone, it would teach the critic a contrast that is not there (docs/DECISIONS.md)
+        ok = (lab.quality == "suboptimal" and bool(lab.defects)
+              and is_meaningful(plan, m, cfg.suboptimal_max_goal_error_m, cfg.suboptimal_min_motion_m))
     else:
         ok = lab.quality == "high" and plan.mode == "converged"
     rec["qualifies"] = bool(ok)

@@ -75,6 +75,31 @@ _BASE_OPTS = {
 }
 
 
+@dataclass(frozen=True)
+class Softening:
+    """How a relaxed solve softens the problem (``planner.config.RelaxedMode`` draws one per
+    task). The defaults change nothing: a converged solve is this with every field at rest.
+
+    - ``obstacle_scale`` / ``smooth_scale`` / ``curvature_scale``: multipliers of the
+      obstacle + self-collision, smoothness, and curvature + arm-per-arc cost weights;
+    - ``joint_slack_rad`` > 0: the arm's position bounds are widened by this and the
+      excursion is priced by ``joint_penalty`` times the mean V(q) of eq. joint_penalty
+      (hard bounds become a penalty);
+    - ``free_curvature``: the turning-radius constraint is dropped (only its cost remains);
+    - ``free_drive``: segments may change the guess's drive direction (cusps allowed);
+    - ``hold_base``: the base knots stay on the guess's (only the arm is optimized).
+    """
+
+    obstacle_scale: float = 1.0
+    smooth_scale: float = 1.0
+    curvature_scale: float = 1.0
+    joint_slack_rad: float = 0.0
+    joint_penalty: float = 0.0
+    free_curvature: bool = False
+    free_drive: bool = False
+    hold_base: bool = False
+
+
 @dataclass
 class SolveResult:
     q: np.ndarray  # [K, 9] knots, q[0] == start
@@ -113,6 +138,7 @@ class TrajectoryNLP:
         self.ubg = np.concatenate([np.zeros(n1), np.full(n1, 1e-8), np.full(n1, 1.0), np.full(n1, 1.0), np.full(6 * n1, 1.0), [1.0]])
         self.lbx = np.concatenate([np.full(3 * n1, -1e19), np.tile(robot.arm_lower, n1)])
         self.ubx = np.concatenate([np.full(3 * n1, 1e19), np.tile(robot.arm_upper, n1)])
+        self._curv_rows = slice(n1, 2 * n1)  # the turning-radius rows (<= 0) in g
         self._speed_rows = slice(2 * n1, 3 * n1)  # the normalized arc lengths s_i / (v dt) in g
 
     def _make_problem(self, esdf_fns: dict) -> dict:
@@ -130,8 +156,12 @@ class TrajectoryNLP:
         goal = ca.SX.sym("goal", 3, G)
         dt = ca.SX.sym("dt")
         guess = ca.SX.sym("guess", 9, Kn - 1)
-        scale_obst = ca.SX.sym("scale_obst")  # relaxed mode scales obstacle/smoothness weights
-        scale_smooth = ca.SX.sym("scale_smooth")
+        # relaxed mode (planner.config.RelaxedMode) softens the problem through these; a
+        # converged solve passes 0 for the joint penalty (its arm bounds are hard) and 1 else
+        w_joint = ca.SX.sym("w_joint")  # weight on the mean V(q) of the arm knots (soft joint bounds)
+        scale_curv = ca.SX.sym("scale_curv")  # multiplies the curvature and arm-per-arc costs
+        scale_obst = ca.SX.sym("scale_obst")  # multiplies the obstacle and self-collision costs
+        scale_smooth = ca.SX.sym("scale_smooth")  # multiplies the smoothness costs
         X = ca.vertcat(B, A)  # 9 x (K-1)
         Q = ca.horzcat(q0, X)  # 9 x K
         # each segment must be a unicycle arc: its chord along the mean heading (no lateral
@@ -146,7 +176,7 @@ class TrajectoryNLP:
         Qall = ca.horzcat(Q, 0.5 * (Q[:, :-1] + Q[:, 1:])) if cfg.midpoint_checks else Q
 
         xs = ca.vertcat(ca.reshape(B, -1, 1), ca.reshape(A, -1, 1))
-        p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), scale_obst, scale_smooth)
+        p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), w_joint, scale_curv, scale_obst, scale_smooth)
         self.knots_fn = ca.Function("knots", [xs, p], [Q], ["x", "p"], ["Q"])
         conf_fn = ca.Function("configs", [xs, p], [Qall])
 
@@ -169,8 +199,11 @@ class TrajectoryNLP:
         # length (Appendix C), so an arm step on a segment where the base barely moves lands
         # in a single chunk step (labelled non_smooth)
         J_sync = ca.sum2(ca.sum1(dA**2) / (U[0, :] ** 2 + SYNC_ARC_M**2)) / (Kn - 1)
-        J_q = (w.arm_per_arc * J_sync + scale_smooth * w.smooth_joint * J_sj + w.curvature * J_curv + w.regularize * J_reg + w.path_length * J_len
-               + w.uniform_speed * J_unif + w.arm_motion * J_arm)  # fmt: skip
+        # eq. joint_penalty's V(q) on the arm knots: 0 within the limits, so it only acts where
+        # a relaxed solve has its arm bounds widened (joint_slack_rad)
+        J_joint = ca.sum1(ca.sum2(C.joint_violation(A, ca.repmat(ca.DM(robot.arm_lower), 1, Kn - 1), ca.repmat(ca.DM(robot.arm_upper), 1, Kn - 1)))) / ((Kn - 1) * 6)
+        J_q = (scale_curv * (w.arm_per_arc * J_sync + w.curvature * J_curv) + scale_smooth * w.smooth_joint * J_sj + w.regularize * J_reg
+               + w.path_length * J_len + w.uniform_speed * J_unif + w.arm_motion * J_arm + w_joint * J_joint)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit
         v, om, oma = robot.max_linear_velocity, robot.max_angular_velocity, float(robot.velocity_limit[3])
@@ -260,7 +293,7 @@ class TrajectoryNLP:
         free[:-1] |= d[:-1] != d[1:]
         return np.where(free, 0, d)
 
-    def constraint_bounds(self, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def constraint_bounds(self, guess: np.ndarray, keep_direction: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """``(lbg, ubg)`` for a solve from ``guess``: each segment keeps the front end's
         drive direction (its normalized arc length bounded to [0, 1] forward, [-1, 0] in
         reverse) except around the guess's own cusps. The stored chunk is resampled
@@ -268,7 +301,7 @@ class TrajectoryNLP:
         centimetres of reverse to tighten a turn) is a kink: it made most of the chunks'
         curvature, slip and non_smooth defects."""
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
-        if not self.cfg.keep_drive_direction:
+        if not (self.cfg.keep_drive_direction and keep_direction):
             return lbg, ubg
         d = self.drive_directions(np.asarray(guess, float)[:, :3])
         lbg[self._speed_rows][d > 0] = 0.0
@@ -278,11 +311,13 @@ class TrajectoryNLP:
     def guess_to_x(self, guess: np.ndarray) -> np.ndarray:
         return np.concatenate([guess[1:, :3].reshape(-1), guess[1:, 3:].reshape(-1)])
 
-    def param_vector(self, q0, goal_pts, duration_s: float, guess: np.ndarray, scale_obst=1.0, scale_smooth=1.0) -> np.ndarray:
+    def param_vector(self, q0, goal_pts, duration_s: float, guess: np.ndarray, scale_obst=1.0, scale_smooth=1.0,
+                     w_joint=0.0, scale_curv=1.0) -> np.ndarray:  # fmt: skip
         dt = duration_s / (self.cfg.knots - 1)
         return np.concatenate(
-            [np.asarray(q0, float), np.asarray(goal_pts, float).T.reshape(-1, order="F"), [dt], guess[1:].T.reshape(-1, order="F"), [scale_obst, scale_smooth]]
-        )
+            [np.asarray(q0, float), np.asarray(goal_pts, float).T.reshape(-1, order="F"), [dt], guess[1:].T.reshape(-1, order="F"),
+             [w_joint, scale_curv, scale_obst, scale_smooth]]
+        )  # fmt: skip
 
     def solve(
         self,
@@ -295,8 +330,12 @@ class TrajectoryNLP:
         mode: str = "converged",
         max_iter: int | None = None,
         weight_scale: float = 1.0,
+        soft: Softening | None = None,
     ) -> SolveResult:
-        """Optimize from the front-end ``guess`` ([K, 9], guess[0] = q0) in the given ESDF."""
+        """Optimize from the front-end ``guess`` ([K, 9], guess[0] = q0) in the given ESDF.
+
+        ``weight_scale`` scales the obstacle and smoothness weights (relaxed mode);
+        ``soft`` (relaxed mode only) softens constraints into penalties (``Softening``)."""
         cfg = self.cfg
         if mode == "converged":
             o = cfg.converged
@@ -307,12 +346,30 @@ class TrajectoryNLP:
             solver = self._solver(it, 1e-2, 1e-1, 1, r.max_cpu_time, cfg.converged.obj_change_tol, r.hessian)
         else:
             raise ValueError(f"mode must be 'converged' or 'relaxed', got {mode!r}")
+        if soft is not None and mode != "relaxed":
+            raise ValueError("softened constraints are for relaxed solves only")
+        sf = soft or Softening()
         self.problem.bind(esdf)
-        p = self.param_vector(q0, goal_pts, duration_s, guess, weight_scale, weight_scale)
+        p = self.param_vector(q0, goal_pts, duration_s, guess, weight_scale * sf.obstacle_scale, weight_scale * sf.smooth_scale,
+                              sf.joint_penalty if sf.joint_slack_rad > 0 else 0.0, sf.curvature_scale)  # fmt: skip
         x0 = self.guess_to_x(guess)
-        lbg, ubg = self.constraint_bounds(guess)
+        lbg, ubg = self.constraint_bounds(guess, keep_direction=not sf.free_drive)
+        lbx, ubx = self.lbx, self.ubx
+        if sf.joint_slack_rad > 0:  # arm bounds widened; J_joint (eq. joint_penalty's V) prices the excursion
+            n_base = 3 * (self.cfg.knots - 1)
+            lbx, ubx = lbx.copy(), ubx.copy()
+            lbx[n_base:] -= sf.joint_slack_rad
+            ubx[n_base:] += sf.joint_slack_rad
+        if sf.hold_base:
+            n_base = 3 * (self.cfg.knots - 1)
+            lbx, ubx = lbx.copy(), ubx.copy()
+            lbx[:n_base] = x0[:n_base]
+            ubx[:n_base] = x0[:n_base]
+        if sf.free_curvature:  # the turning-radius constraint rows: |dtheta| <= kappa_max |s| no longer enforced
+            ubg = ubg.copy()
+            ubg[self._curv_rows] = np.inf
         t0 = time.perf_counter()
-        sol = solver(x0=x0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
+        sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         elapsed = time.perf_counter() - t0
         st = solver.stats()
         x = np.asarray(sol["x"]).ravel()
@@ -320,8 +377,8 @@ class TrajectoryNLP:
         viol = max(
             float(np.max(np.maximum(lbg - gv, 0), initial=0)),
             float(np.max(np.maximum(gv - ubg, 0), initial=0)),
-            float(np.max(np.maximum(self.lbx - x, 0), initial=0)),
-            float(np.max(np.maximum(x - self.ubx, 0), initial=0)),
+            float(np.max(np.maximum(lbx - x, 0), initial=0)),
+            float(np.max(np.maximum(x - ubx, 0), initial=0)),
         )
         q = np.asarray(self.knots_fn(x, p)).T
         status = str(st.get("return_status", "unknown"))

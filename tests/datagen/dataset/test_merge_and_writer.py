@@ -116,3 +116,26 @@ def test_stats_command(pair, capsys, tmp_path):
     assert "solve_time_s" in s["splits"]["il"]["planner"] and (tmp_path / "p/scenes.png").stat().st_size > 0
     assert main(["stats", str(base / "AB")]) == 0
     assert "[unseen]" in capsys.readouterr().out
+
+
+def test_stats_draws_value_coverage_per_split_and_warns_on_a_constant_component(tmp_path, capsys):
+    """Per split, one coverage plot per raw component and the total (by quality and by
+    defect); a component with sigma 0 over rl is a warning; per-defect shares are shown."""
+    from datagen.dataset.summary import REWARDS, summarize
+
+    rows = split_rows(3)
+    for r in rows["rl"]:
+        r["reward_joint_raw"] = 0.0  # as every rl row had it before soft joint bounds
+    write_dataset(tmp_path / "ds", [rows])
+    assert main(["stats", str(tmp_path / "ds"), "--plot", str(tmp_path / "p")]) == 0
+    out = capsys.readouterr().out
+    assert "warning: reward_joint_raw is constant over the rl split" in out
+    assert "suboptimal rows by defect" in out
+    for split in ("il", "rl", "seen", "unseen"):
+        for c in REWARDS:
+            assert (tmp_path / f"p/rewards_{split}_{c}.png").stat().st_size > 0
+    s = summarize(tmp_path / "ds")
+    sd = s["splits"]["rl"]["suboptimal_defects"]
+    assert sd["rows"] == s["splits"]["rl"]["quality"]["suboptimal"] and sd["counts"].get("none", 0) == 0
+    card = (tmp_path / "ds/README.md").read_text()
+    assert "| `joint` (constant!) |" in card and "share of suboptimal" in card

@@ -214,3 +214,41 @@ def test_manifest_off_schema_is_reported(dataset_copy, capsys):
 def test_validate_json_output(good_dataset, capsys):
     assert main(["validate", str(good_dataset), "--json"]) == 0
     assert all(c["ok"] for c in json.loads(capsys.readouterr().out))
+
+
+ROWS_CHECK = "rows (finite, first waypoint, reward, enums)"
+
+
+def test_a_row_that_is_not_terminal_fails(dataset_copy):
+    rel = "data/rl/shard-00000.parquet"
+    _rewrite(dataset_copy, rel, lambda t: _set(t, "done", [i != 2 for i in range(t.num_rows)]))
+    assert any("1 rows with done false" in x for x in _failed(dataset_copy)[ROWS_CHECK])
+
+
+def test_a_suboptimal_row_without_defect_and_a_high_row_with_one_fail(dataset_copy):
+    rel = "data/rl/shard-00000.parquet"
+
+    def swap(t):
+        q = t.column("quality").to_pylist()
+        ds = t.column("defects").to_pylist()
+        i = q.index("suboptimal")
+        j = q.index("high")
+        ds[i], ds[j] = [], ["goal"]
+        return _set(t, "defects", ds)
+
+    _rewrite(dataset_copy, rel, swap)
+    problems = _failed(dataset_copy)[ROWS_CHECK]
+    assert any("suboptimal rows with no defect" in x for x in problems)
+    assert any("high rows with defects" in x for x in problems)
+
+
+def test_strict_fails_a_constant_reward_component_and_plain_validate_does_not(dataset_copy, capsys):
+    m = read_json(dataset_copy / "manifest.json")
+    assert main(["validate", "--strict", str(dataset_copy)]) == 0
+    capsys.readouterr()
+    m["reward_normalization"]["sigma"][4] = 0.0  # as a dataset whose joint term never varies has it
+    write_json(dataset_copy / "manifest.json", m)
+    strict = {c.name: c.problems for c in validate(dataset_copy, strict=True) if not c.ok}
+    assert any("'joint' is constant" in x for x in strict["strict: every reward component varies"])
+    assert "strict: every reward component varies" not in _failed(dataset_copy)
+    assert main(["validate", "--strict", str(dataset_copy)]) == 1

@@ -18,6 +18,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from planner.robot import load_robot
+
 from datagen.errors import DatagenError
 from datagen.generate import generate, load_pipeline
 
@@ -86,6 +88,20 @@ def test_sizes_splits_and_rewards(reference):
     assert (reference / "scenes").is_dir() and not Path(f"{reference}.work").exists()
 
 
+def test_every_row_is_a_terminal_one_chunk_episode_and_the_dataset_validates(reference):
+    """``done`` is true on every row, success or not (row schema; docs/DECISIONS.md), every
+    suboptimal row shows a defect, and ``datagen validate`` passes (not --strict: the
+    synthetic planner's arm never leaves its limits, so its joint term is constant)."""
+    from datagen.dataset.validate import label_rule_problems, validate
+
+    t = _rows(reference)
+    assert t.column("done").to_pylist() == [True] * t.num_rows
+    assert not all(t.column("success").to_pylist())  # failed chunks are terminal too
+    assert label_rule_problems(t) == []
+    assert [c.name for c in validate(reference) if not c.ok] == []
+    assert [c.name for c in validate(reference, strict=True) if not c.ok] == ["strict: every reward component varies"]
+
+
 def test_two_workers_same_rows(reference, tmp_path):
     generate(load_pipeline(_pipeline(tmp_path, 2)), tmp_path / "ds", progress=False)
     _assert_same(reference, tmp_path / "ds")
@@ -141,6 +157,15 @@ def test_real_planner_tiny(tmp_path):
     pipe = load_pipeline("tiny").with_overrides(scenes=1, unseen_scenes=1, workers=2)
     rep = generate(pipe, tmp_path / "ds", progress=False)
     assert rep.rows.get("il", 0) > 0, rep.to_dict()
+    from datagen.dataset.layout import read_json
+    from datagen.dataset.validate import label_rule_problems
+    from planner.quality import LabelParams
+
+    t = _rows(tmp_path / "ds")
+    assert t.column("done").to_pylist() == [True] * t.num_rows and label_rule_problems(t) == []
+    labels = read_json(tmp_path / "ds/manifest.json")["labels"]
+    assert LabelParams(**labels["parameters"]) == LabelParams.for_robot(load_robot())
+    assert set(labels["robot_hulls"]["bodies"]) == set(load_robot().bodies)
 
 
 def test_resume_reruns_the_batches_an_interrupted_run_had_in_flight():

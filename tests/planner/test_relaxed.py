@@ -1,0 +1,96 @@
+"""Relaxed convergence: each relaxation softens what it says, and soft joint bounds let a
+target that lies past a joint limit pull the arm there (the ``joint_limit`` defect)."""
+
+import numpy as np
+import pytest
+
+from datagen.rewards import joint_component
+from planner.backend.nlp import Softening
+from planner.config import RELAXATIONS, PlannerConfig, RelaxationMix, RelaxedMode, from_dict
+from planner.errors import PlannerUserError
+from planner.expert import draw_relaxation
+from planner.quality import evaluate_trajectory
+from planner.robot import kinematics as K
+
+
+@pytest.fixture(scope="module")
+def wrist_past_limit(planner, proc_scene, robot):
+    """A start 1 m behind a task's goal configuration with the wrist roll inside its limit,
+    target goal points of the goal configuration with the roll 0.2 rad past it, and a
+    guess that drives straight there (the base must move: a standing base has no
+    curvature gradient)."""
+    rng = np.random.default_rng(0)
+    task = next(t for s in range(6) if (t := planner.make_task(proc_scene, rng, f"t{s}", s)) is not None)
+    up = robot.arm_upper[5]
+    q_target = task.goal_q.copy()
+    q_target[8] = up + 0.2
+    start = task.goal_q.copy()
+    start[8] = up - 0.4
+    heading = np.array([np.cos(start[2]), np.sin(start[2])])
+    start[:2] -= heading
+    Kn = planner.cfg.knots
+    s = np.linspace(0.0, 1.0, Kn)
+    guess = np.repeat(start[None], Kn, axis=0)
+    guess[:, :2] = start[:2] + s[:, None] * heading
+    guess[:, 8] = start[8] + s * (up - start[8])  # the front end's blend stops at the limit
+    return start, K.goal_points(robot, q_target), task.target_T, guess
+
+
+def _relaxed(planner, proc_scene, wrist_past_limit, soft):
+    start, goal_pts, _, guess = wrist_past_limit
+    return planner.nlp.solve(proc_scene.esdf, start, goal_pts, guess, 4.0, mode="relaxed", max_iter=60, soft=soft)
+
+
+def test_soft_joint_bounds_let_a_target_past_the_limit_pull_the_joint_there(planner, proc_scene, robot, wrist_past_limit):
+    start, goal_pts, target_T, _ = wrist_past_limit
+    sol = _relaxed(planner, proc_scene, wrist_past_limit, Softening(joint_slack_rad=0.5, joint_penalty=1.0, hold_base=True))
+    assert sol.q[:, 8].max() > robot.arm_upper[5] + 1e-3, sol.q[:, 8]
+    assert sol.q[:, 8].max() <= robot.arm_upper[5] + 0.5 + 1e-9  # the slack bounds the excursion
+    np.testing.assert_allclose(sol.q[:, :3], wrist_past_limit[3][:, :3], atol=1e-12)  # hold_base
+    m = evaluate_trajectory(robot, proc_scene.collision_world(), sol.q, goal_pts, target_T)
+    assert "joint_limit" in m.defects and m.joint_limit_violation
+    assert joint_component(robot, sol.q) < 0  # reward_joint_raw sees it
+
+
+def test_hard_bounds_keep_the_same_solve_within_the_limits(planner, proc_scene, robot, wrist_past_limit):
+    start, goal_pts, target_T, _ = wrist_past_limit
+    sol = _relaxed(planner, proc_scene, wrist_past_limit, Softening(hold_base=True))
+    assert np.all(sol.q[:, 3:] <= robot.arm_upper + 1e-9) and np.all(sol.q[:, 3:] >= robot.arm_lower - 1e-9)
+    m = evaluate_trajectory(robot, proc_scene.collision_world(), sol.q, goal_pts, target_T)
+    assert "joint_limit" not in m.defects
+    assert joint_component(robot, sol.q) == 0.0
+
+
+def test_softening_is_refused_outside_relaxed_mode(planner, proc_scene, wrist_past_limit):
+    start, goal_pts, _, guess = wrist_past_limit
+    with pytest.raises(ValueError, match="relaxed"):
+        planner.nlp.solve(proc_scene.esdf, start, goal_pts, guess, 4.0, soft=Softening(free_drive=True))
+
+
+def test_the_mix_picks_each_relaxation_at_its_weight_and_softens_what_it_names():
+    r = RelaxedMode(mix=RelaxationMix(early_stop=1, soft_obstacles=0, free_drive=0, soft_curvature=1, soft_joints=2))
+    rng = np.random.default_rng(1)
+    draws = [draw_relaxation(r, rng) for _ in range(2000)]
+    kinds = [d[3]["relaxation"] for d in draws]
+    share = {k: kinds.count(k) / len(kinds) for k in RELAXATIONS}
+    assert share["soft_obstacles"] == share["free_drive"] == 0
+    assert abs(share["soft_joints"] - 0.5) < 0.04 and abs(share["early_stop"] - 0.25) < 0.04
+    for it, _, soft, info in draws:
+        k = info["relaxation"]
+        if k == "early_stop":
+            assert r.max_iter_min <= it <= r.max_iter_max and soft == Softening()
+        else:
+            assert r.soft_max_iter[0] <= it <= r.soft_max_iter[1]
+        assert (soft.joint_slack_rad > 0) == (k == "soft_joints") == soft.hold_base
+        assert soft.free_curvature == (k == "soft_curvature")
+
+
+def test_the_mix_is_strict_and_checked():
+    with pytest.raises(PlannerUserError, match="unknown key"):
+        from_dict(PlannerConfig, {"relaxed": {"mix": {"soft_joint": 1.0}}})
+    with pytest.raises(PlannerUserError, match="positive sum"):
+        from_dict(PlannerConfig, {"relaxed": {"mix": {k: 0.0 for k in RELAXATIONS}}})
+    with pytest.raises(PlannerUserError, match="obstacle_scale"):
+        from_dict(PlannerConfig, {"relaxed": {"obstacle_scale": [0.5, 0.1]}})
+    cfg = from_dict(PlannerConfig, {"relaxed": {"mix": {"soft_joints": 0.0}}})
+    assert cfg.relaxed.mix.soft_joints == 0.0 and cfg.relaxed.mix.early_stop == 1.0
