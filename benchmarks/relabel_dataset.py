@@ -46,15 +46,16 @@ def checker_from_manifest(robot, world, hulls: dict) -> Checker:
 
     c = Checker(robot, world)
     rcm = c.rcm
-    bodies = hulls["bodies"]
-    if list(bodies) != list(robot.bodies):
-        raise SystemExit(f"manifest hull bodies {list(bodies)} != robot bodies {list(robot.bodies)}")
+    raw = hulls["bodies"]  # a list of {"body", "vertices", "faces"} (a name-keyed object in the first datasets)
+    bodies = {b["body"]: b for b in raw} if isinstance(raw, list) else dict(raw)
+    if sorted(bodies) != sorted(robot.bodies):
+        raise SystemExit(f"manifest hull bodies {sorted(bodies)} != robot bodies {sorted(robot.bodies)}")
     # a private copy: the robot's cached model stays the code's
     import copy
 
     rcm = copy.copy(rcm)
     rcm.objects = [fcl.CollisionObject(_fcl_convex(np.asarray(b["vertices"], float), np.asarray(b["faces"], np.int64)), fcl.Transform())
-                   for b in bodies.values()]
+                   for b in (bodies[name] for name in robot.bodies)]
     rcm.manager = fcl.DynamicAABBTreeCollisionManager()
     rcm.manager.registerObjects(rcm.objects)
     rcm.manager.setup()

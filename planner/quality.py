@@ -140,8 +140,8 @@ def robot_hulls(checker_or_robot) -> dict:
     convex hull's vertices in the body frame (m) and faces, as python-fcl gets them."""
     rcm = checker_or_robot.rcm if isinstance(checker_or_robot, Checker) else Checker(checker_or_robot, None).rcm
     return {"frame": "body frame of each robot body (planner.robot.kinematics.body_transforms)", "unit": "m",
-            "bodies": {b: {"vertices": np.round(h.vertices, 9).tolist(), "faces": h.faces.tolist()}
-                       for b, h in zip(rcm.robot.bodies, rcm.hulls)}}
+            "bodies": [{"body": b, "vertices": np.round(h.vertices, 9).tolist(), "faces": h.faces.tolist()}
+                       for b, h in zip(rcm.robot.bodies, rcm.hulls)]}  # a list: JSON objects lose their order
 
 
 def labels_manifest_entry(robot: RobotModel) -> dict:

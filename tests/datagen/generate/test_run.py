@@ -165,7 +165,15 @@ def test_real_planner_tiny(tmp_path):
     assert t.column("done").to_pylist() == [True] * t.num_rows and label_rule_problems(t) == []
     labels = read_json(tmp_path / "ds/manifest.json")["labels"]
     assert LabelParams(**labels["parameters"]) == LabelParams.for_robot(load_robot())
-    assert set(labels["robot_hulls"]["bodies"]) == set(load_robot().bodies)
+    assert [b["body"] for b in labels["robot_hulls"]["bodies"]] == list(load_robot().bodies)
+    # every stored label is reproduced from the manifest's parameters and hulls and the
+    # dataset's own scenes (benchmarks/relabel_dataset.py)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("relabel_dataset", Path(__file__).resolve().parents[3] / "benchmarks" / "relabel_dataset.py")
+    relabel = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(relabel)
+    assert relabel.main([str(tmp_path / "ds")]) == 0
 
 
 def test_resume_reruns_the_batches_an_interrupted_run_had_in_flight():
