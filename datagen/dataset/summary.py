@@ -155,6 +155,8 @@ def plot_reward_coverage(t: pa.Table, out_dir: Path, plt) -> list[Path]:
                 m = np.array([d in row for row in ds])
                 b.hist(x[m], bins=bins, histtype="step", linewidth=1.5, label=f"{d} ({int(m.sum())})")
             b.set_title(f"{s}: {c} by defect"), b.set_xlabel(c), b.legend(fontsize=7)
+            for ax in (a, b):  # log counts: a few defect rows stay visible beside the high-quality spike
+                ax.set_yscale("log")
             fig.tight_layout()
             path = out_dir / f"rewards_{s}_{c}.png"
             fig.savefig(path, dpi=80)
