@@ -29,9 +29,11 @@ from datagen.scenes.store import SceneStore
 from planner.quality import Checker, LabelParams, evaluate_trajectory
 from planner.robot import load_robot
 
-#: stored metric column -> (TrajectoryMetrics field, absolute tolerance)
+#: stored metric column -> (TrajectoryMetrics field, absolute tolerance). The clearance is
+#: python-fcl's GJK distance, accurate to its 1e-6 tolerance: relabelling the 660 rows of
+#: the BENCHMARKS.md paper run, 3 differed by 0.2-0.3 micrometres, every defect agreed
 METRICS = {"ee_pos_error_m": ("ee_pos_error_m", 1e-9), "ee_rot_error_rad": ("ee_rot_error_rad", 1e-9),
-           "min_clearance_m": ("min_clearance_m", 1e-9), "in_collision": ("in_collision", 0),
+           "min_clearance_m": ("min_clearance_m", 1e-6), "in_collision": ("in_collision", 0),
            "base_path_length_m": ("base_path_length_m", 1e-9), "arm_path_length_rad": ("arm_path_length_rad", 1e-9),
            "smoothness": ("smoothness", 1e-12), "max_curvature_per_m": ("max_curvature_per_m", 1e-9)}
 COLUMNS = ["episode_id", "scene_id", "split", "quality", "defects", "success", "planner_mode", "action", "target_pos",

@@ -76,10 +76,11 @@ class RelaxationMix:
     - ``soft_joints``: the arm's position bounds widened by ``joint_slack_rad`` and the
       excursion priced by ``joint_penalty`` V(q), and only the arm refined on the front
       end's base path (partial joint-limit violation). Soft bounds alone gave no
-      violation in 45 relaxed plans of three paper scenes: the Z1's optimized
+      violation in ~75 relaxed plans of paper scenes 3, 5, 8, 11 (penalty 0, 1 and 10): the Z1's optimized
       configurations keep >= 0.05 rad from every limit, nothing pulls past one. On the
       front end's base path, which ends short of the IK's stand pose, the arm reaches
-      further: 5 of 15 plans stretched the elbow past its limit (0.02-0.15 rad).
+      further: 5 of 15 plans (scenes 3, 8) stretched the elbow past its limit (0.02-0.15 rad); in the
+      paper run of BENCHMARKS.md 5 of the 14 stored soft_joints rows.
 
     Weights: ``soft_joints`` is doubled because only a third of its plans show the defect
     it aims at (docs/DECISIONS.md has the mix measured on a paper run).
