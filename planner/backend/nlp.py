@@ -26,6 +26,11 @@ Terms (each from ``planner.costs``, the definitions the rewards use):
   slip term vanishes) with ``dtheta^2 <= kappa_max^2 s^2``, and the Appendix A softplus
   curvature penalty on the knots as a cost;
 - limits: joint position bounds; per-step linear, angular and joint velocity limits.
+
+Relaxed solves (``Softening``, drawn by ``planner.expert.draw_relaxation``) scale cost
+weights through parameters and change bounds per solve: the turning-radius rows, the drive
+direction, the base knots (held on the guess) and the arm bounds (widened, with eq.
+joint_penalty's V(q) as a cost, weight 0 in every converged solve).
 """
 
 from __future__ import annotations
@@ -201,7 +206,8 @@ class TrajectoryNLP:
         J_sync = ca.sum2(ca.sum1(dA**2) / (U[0, :] ** 2 + SYNC_ARC_M**2)) / (Kn - 1)
         # eq. joint_penalty's V(q) on the arm knots: 0 within the limits, so it only acts where
         # a relaxed solve has its arm bounds widened (joint_slack_rad)
-        J_joint = ca.sum1(ca.sum2(C.joint_violation(A, ca.repmat(ca.DM(robot.arm_lower), 1, Kn - 1), ca.repmat(ca.DM(robot.arm_upper), 1, Kn - 1)))) / ((Kn - 1) * 6)
+        lo, hi = ca.repmat(ca.DM(robot.arm_lower), 1, Kn - 1), ca.repmat(ca.DM(robot.arm_upper), 1, Kn - 1)
+        J_joint = ca.sum1(ca.sum2(C.joint_violation(A, lo, hi))) / ((Kn - 1) * 6)
         J_q = (scale_curv * (w.arm_per_arc * J_sync + w.curvature * J_curv) + scale_smooth * w.smooth_joint * J_sj + w.regularize * J_reg
                + w.path_length * J_len + w.uniform_speed * J_unif + w.arm_motion * J_arm + w_joint * J_joint)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
