@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner import budget
 from planner.backend.nlp import SolveResult, TrajectoryNLP
 from planner.config import PlannerConfig
 from planner.frontend.hybrid_astar import APPROACH_CLEARANCE_M, FloorField, Footprint, approach_segment, hybrid_astar
@@ -140,6 +141,7 @@ class ExpertPlanner:
             rej.add("scene_has_no_regions")
             return None
         for _ in range(cfg.max_attempts):
+            budget.check("tasks")  # between attempts: never inside the IK or an fcl query
             region = scene.regions[rng.integers(len(scene.regions))]
             # a target on the region that some free base pose can reach (mount 0.25-0.6 m away)
             pts = region.sample(8, rng, cfg.target_height_m)
@@ -212,6 +214,7 @@ class ExpertPlanner:
             if ik.q is None:
                 return None, 0.0, f"ik_{ik.reason}", {}
             q_goal = ik.q
+            budget.check("ik")
         # the base path ends on the goal's approach pre-pose, short of the IK's base pose: the
         # optimizer then finds its own goal configuration. Guesses ending on the IK
         # configuration (its spheres may press 3 cm into the ESDF) took 4x the iterations
@@ -255,6 +258,7 @@ class ExpertPlanner:
         t_front = time.perf_counter() - t0
         if guess is None:
             return self._failed(task, mode, f"frontend_failed:{reason}", t0, info)
+        budget.check("front_end")  # before the back end, never inside it
         try:
             if mode == "relaxed":
                 r = self.cfg.relaxed

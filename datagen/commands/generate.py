@@ -27,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="worker processes (0: all cores)")
     p.add_argument("--executor", choices=["pool", "ray"], default=None, help="local process pool (default) or Ray")
     p.add_argument("--ray-address", default=None, help="join this Ray cluster (e.g. auto); default: a local Ray instance")
-    p.add_argument("--task-timeout", type=float, default=None, help="seconds per task before it is recorded as timeout")
+    p.add_argument("--task-timeout", type=float, default=None, help="per-task budget in seconds (past it a task is run again with 2x, 4x; then recorded as timeout)")
     p.add_argument("--work-dir", type=Path, default=None, help="run state directory (default: <out>.work beside the dataset)")
     p.add_argument("--keep-work", action="store_true", help="keep the work directory after the dataset is finished")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -63,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
     print("stage shares: " + ", ".join(f"{k} {v:.0%}" for k, v in rep.stage_shares().items()))
     if rep.status:
         print("planner status: " + ", ".join(f"{k} {v}" for k, v in sorted(rep.status.items())))
+    if rep.timeouts or rep.worker_hangs or rep.units_rerun:
+        print(f"timeouts: {rep.timeouts} task attempts ran past their budget and were run again with a larger one, "
+              f"{rep.timeouts_final} recorded as timeout; {rep.worker_hangs} stuck workers ended, {rep.units_rerun} "
+              "units re-run")
     for s in rep.shortfalls:
         print(f"warning: shortfall: {s}")
     return 0

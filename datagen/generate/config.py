@@ -80,7 +80,9 @@ class GenerateConfig:
     # execution
     workers: int = 0  # 0: all cores
     executor: str = "pool"
-    task_timeout_s: float = 30.0  # per task (task sampling + both plans + label + rows)
+    # per-task budget (task sampling + plan + label + rows), checked between stages; past it a
+    # task is run again with 2x, 4x the budget, then recorded as timeout (planner/budget.py)
+    task_timeout_s: float = 30.0
     rows_per_shard: int = 1024
     write_mcap: bool = True
     # the planner and the labeller, as "module:attribute" import paths (another planner is
@@ -201,9 +203,10 @@ class Pipeline:
 
     def identity(self) -> dict[str, Any]:
         """What makes two runs produce the same rows (the dataset's ``config``): everything
-        except how the work is executed (workers, executor, timeout)."""
+        except how the work is executed (workers, executor, the per-task budget: a safety net
+        whose firing is retried with a larger one, planner/budget.py)."""
         g = self.generate.to_dict()
-        for k in ("workers", "executor"):
+        for k in ("workers", "executor", "task_timeout_s"):
             g.pop(k)
         return {"pipeline": self.name, "generate": g, "planner": self.planner_config().to_dict(),
                 "tasks": asdict(self.task_config()), "scenes": self.scene_config().to_dict()}

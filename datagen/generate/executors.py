@@ -4,22 +4,33 @@ Both take units and hand back ``(unit, result)`` pairs as they finish; the drive
 each result, so the executor never touches the dataset. Because a unit's outcome is a
 function of the configuration and the unit alone, both give the same rows.
 
+Watchdog (both executors, in the driver): before each attempt at a candidate a worker
+marks (candidate, budget, its pid) -- pool: a file under ``<work>/inflight``; Ray: a small
+actor, since Ray workers need not share a filesystem with the driver. A worker stuck
+inside native code reaches no stage seam (``planner/budget.py``), so the driver ends it
+when a mark is older than ``2 x budget + HANG_GRACE_S``: pool, ``SIGKILL`` to that pid;
+Ray, ``ray.cancel(force=True)``. The unit is then run again (the candidate may have been
+starved by load, not stuck); a candidate that hangs a worker ``MAX_HANGS`` times is
+recorded as ``timeout`` without running. A unit whose worker died for another reason
+(OOM killer, a killed process, a lost Ray node) is run again too, up to
+``MAX_BREAKS_PER_UNIT`` times.
+
 Pool: ``spawn``-started processes (no state inherited from the driver, as on a remote
-machine). A worker that dies (the hard per-task watchdog, the OOM killer) breaks the
-pool; the pool is rebuilt and the units that were in flight are submitted again, with a
-candidate that was running for longer than the hard timeout recorded as ``timeout``.
+machine). A dead worker breaks the whole pool; it is rebuilt and every unit in flight
+submitted again.
 
 Ray: ``ray.init(address)`` joins an existing cluster (``--ray-address auto`` or
 ``ray://host:10001``); without an address a local Ray instance with ``workers`` CPUs is
-started. Workers need no shared filesystem (results travel back as bytes; scenes are
-regenerated from their seeds where the driver's store is not visible). Ray retries a task
-whose worker died up to twice.
+started. Results travel back as bytes and scenes are regenerated from their seeds where
+the driver's store is not visible, so workers need no shared filesystem. Ray itself
+retries a task whose worker or node died up to twice; the driver re-runs it after that.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -32,6 +43,9 @@ from datagen.generate.units import Unit
 from datagen.generate.worker import run_unit
 
 MAX_BREAKS_PER_UNIT = 3
+MAX_HANGS = 2
+HANG_GRACE_S = 60.0
+WATCH_EVERY_S = 5.0
 
 # One BLAS/OpenMP thread per worker: the workers already fill the cores, and OpenBLAS's
 # own threads (2 per process here) spin against the other workers' solves. Measured on
@@ -56,6 +70,57 @@ def n_workers(requested: int) -> int:
         return max(1, os.cpu_count() or 1)
 
 
+class FileMark:
+    """The pool workers' candidate marker: ``"<i> <unix time> <budget s> <pid>"`` in a file."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __call__(self, i: int, budget_s: float) -> None:
+        Path(self.path).write_text(f"{i} {time.time():.3f} {budget_s:.3f} {os.getpid()}\n")
+
+    def read(self) -> tuple[int, float, float, int] | None:
+        """(candidate, age s, budget s, pid), or None (no mark yet, or half written)."""
+        try:
+            i, t, b, pid = Path(self.path).read_text().split()
+            return int(i), time.time() - float(t), float(b), int(pid)
+        except (OSError, ValueError):
+            return None
+
+
+def is_stuck(age_s: float, budget_s: float) -> bool:
+    """An attempt this old reached no stage seam: the worker is stuck in native code."""
+    return age_s > 2 * budget_s + HANG_GRACE_S
+
+
+class _Retries:
+    """Per-unit re-run bookkeeping shared by both executors."""
+
+    def __init__(self) -> None:
+        self.skip: dict[str, set[int]] = {}
+        self.hangs: dict[tuple[str, int], int] = {}
+        self.breaks: dict[str, int] = {}
+        self.n_hangs = 0  # workers the watchdog ended
+        self.n_breaks = 0  # units re-run because a worker died (theirs, or the pool's)
+
+    def hung(self, unit: Unit, i: int) -> None:
+        self.n_hangs += 1
+        k = (unit.uid, i)
+        self.hangs[k] = self.hangs.get(k, 0) + 1
+        if self.hangs[k] >= MAX_HANGS:
+            self.skip.setdefault(unit.uid, set()).add(i)
+
+    def broke(self, unit: Unit, why: str) -> None:
+        """``unit``'s own worker died (not the watchdog's doing): at most MAX_BREAKS_PER_UNIT."""
+        self.breaks[unit.uid] = self.breaks.get(unit.uid, 0) + 1
+        if self.breaks[unit.uid] > MAX_BREAKS_PER_UNIT:
+            raise DatagenError(f"work unit {unit.uid} lost its worker {MAX_BREAKS_PER_UNIT + 1} times ({why}; out of "
+                               "memory? see the kernel log); the run can be resumed with the same command")
+
+    def skipped(self, unit: Unit) -> tuple[int, ...]:
+        return tuple(sorted(self.skip.get(unit.uid, ())))
+
+
 class PoolExecutor:
     """Local processes; see the module docstring."""
 
@@ -66,11 +131,10 @@ class PoolExecutor:
         self.inflight_dir = inflight_dir
         self.inflight_dir.mkdir(parents=True, exist_ok=True)
         self.workers = workers
-        self.hard_timeout_s = 2 * pipeline.generate.task_timeout_s + 10
+        self.retries = _Retries()
         self._pool = self._new_pool()
         self._futs: dict = {}
-        self._skip: dict[str, set[int]] = {}
-        self._breaks: dict[str, int] = {}
+        self._killed: set[int] = set()  # pids the watchdog ended
 
     def _new_pool(self) -> ProcessPoolExecutor:
         # spawn children copy os.environ when they start (lazily, at submits), and they
@@ -86,17 +150,23 @@ class PoolExecutor:
     def in_flight(self) -> int:
         return len(self._futs)
 
-    def _inflight_path(self, unit: Unit) -> Path:
-        return self.inflight_dir / f"{unit.uid}.inflight"
+    def _mark(self, unit: Unit) -> FileMark:
+        return FileMark(str(self.inflight_dir / f"{unit.uid}.inflight"))
 
     def submit(self, unit: Unit) -> None:
-        skip = tuple(sorted(self._skip.get(unit.uid, ())))
-        fut = self._pool.submit(run_unit, self.pipeline, self.store, unit, skip, str(self._inflight_path(unit)))
+        mark = self._mark(unit)
+        Path(mark.path).unlink(missing_ok=True)
+        fut = self._pool.submit(run_unit, self.pipeline, self.store, unit, self.retries.skipped(unit), mark)
         self._futs[fut] = unit
 
     def completed(self) -> Iterator[tuple[Unit, dict]]:
-        """Block until at least one unit finishes; yield every finished one."""
-        done, _ = wait(list(self._futs), return_when=FIRST_COMPLETED)
+        """Wait up to ``WATCH_EVERY_S`` for units to finish; yield every finished one."""
+        if not self._futs:
+            return
+        done, _ = wait(list(self._futs), timeout=WATCH_EVERY_S, return_when=FIRST_COMPLETED)
+        if not done:
+            self._watch()
+            return
         broken = []
         for fut in done:
             unit = self._futs.pop(fut)
@@ -105,30 +175,34 @@ class PoolExecutor:
             except BrokenProcessPool:
                 broken.append(unit)
                 continue
-            self._inflight_path(unit).unlink(missing_ok=True)
+            Path(self._mark(unit).path).unlink(missing_ok=True)
             yield unit, res
         if broken:
             self._recover(broken)
 
+    def _watch(self) -> None:
+        """End the worker of any candidate attempt that is stuck (see ``is_stuck``)."""
+        for unit in self._futs.values():
+            m = self._mark(unit).read()
+            if m is not None and is_stuck(m[1], m[2]) and m[3] not in self._killed:
+                self.retries.hung(unit, m[0])
+                self._killed.add(m[3])
+                try:
+                    os.kill(m[3], signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+
     def _recover(self, broken: list[Unit]) -> None:
-        """A worker died: find the hung candidates, rebuild the pool, resubmit."""
+        """A worker died: rebuild the pool and resubmit everything that was in flight; the
+        units that were running in a dead process count a break."""
         broken = broken + list(self._futs.values())
         self._futs.clear()
         self._pool.shutdown(wait=False, cancel_futures=True)
-        now = time.time()
+        self.retries.n_breaks += sum(1 for u in broken if self._mark(u).read() is not None)  # started, lost
         for unit in broken:
-            p = self._inflight_path(unit)
-            if p.exists():
-                try:
-                    i, t = p.read_text().split()
-                    if now - float(t) >= self.hard_timeout_s - 1:
-                        self._skip.setdefault(unit.uid, set()).add(int(i))
-                except ValueError:
-                    pass
-            self._breaks[unit.uid] = self._breaks.get(unit.uid, 0) + 1
-            if self._breaks[unit.uid] > MAX_BREAKS_PER_UNIT:
-                raise DatagenError(f"work unit {unit.uid} crashed its worker {MAX_BREAKS_PER_UNIT + 1} times "
-                                   "(out of memory? see the kernel log); the run can be resumed with the same command")
+            m = self._mark(unit).read()
+            if m is not None and m[3] not in self._killed and not _alive(m[3]):
+                self.retries.broke(unit, "its worker process died")
         self._pool = self._new_pool()
         for unit in broken:
             self.submit(unit)
@@ -137,8 +211,41 @@ class PoolExecutor:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _ray_run_unit(pipeline: Pipeline, store: str, unit: Unit) -> dict:
-    return run_unit(pipeline, store if os.path.isdir(store) else None, unit)
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # pragma: no cover - someone else's process reused the pid
+        return True
+    try:  # a zombie (dead, not yet reaped by the broken pool) is not alive
+        return Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+class _Board:
+    """Ray actor: the candidate each running Ray task is in and since when (actor clock)."""
+
+    def __init__(self) -> None:
+        self.marks: dict[str, tuple[int, float, float]] = {}
+
+    def mark(self, uid: str, i: int, budget_s: float) -> None:
+        self.marks[uid] = (i, time.time(), budget_s)
+
+    def clear(self, uid: str) -> None:
+        self.marks.pop(uid, None)
+
+    def ages(self) -> dict[str, tuple[int, float, float]]:
+        now = time.time()
+        return {u: (i, now - t, b) for u, (i, t, b) in self.marks.items()}
+
+
+def _ray_run_unit(pipeline: Pipeline, store: str, unit: Unit, skip: tuple[int, ...], board) -> dict:
+    def mark(i: int, budget_s: float) -> None:
+        board.mark.remote(unit.uid, i, budget_s)
+
+    return run_unit(pipeline, store if os.path.isdir(store) else None, unit, skip, mark)
 
 
 class RayExecutor:
@@ -155,19 +262,28 @@ class RayExecutor:
         self.ray = ray
         if not ray.is_initialized():
             repo = str(Path(__file__).resolve().parents[2])
-            env = {"env_vars": {"PYTHONPATH": os.pathsep.join(x for x in (repo, os.environ.get("PYTHONPATH", "")) if x),
-                                **worker_env()}}
-            if address:
-                ray.init(address=address, runtime_env=env, log_to_driver=False)
-            else:
-                ray.init(num_cpus=workers, runtime_env=env, log_to_driver=False, include_dashboard=False)
+            env_vars = {"PYTHONPATH": os.pathsep.join(x for x in (repo, os.environ.get("PYTHONPATH", "")) if x),
+                        **worker_env()}
+            if os.environ.get("RLMM_CACHE_DIR"):
+                env_vars["RLMM_CACHE_DIR"] = os.environ["RLMM_CACHE_DIR"]
+            env = {"env_vars": env_vars}
+            try:
+                if address:
+                    ray.init(address=address, runtime_env=env, log_to_driver=False)
+                else:
+                    ray.init(num_cpus=workers, runtime_env=env, log_to_driver=False, include_dashboard=False)
+            except ConnectionError as e:
+                raise DatagenError(f"cannot join the Ray cluster at {address!r}: {str(e).splitlines()[0]}") from None
             self._owns = True
         else:
             self._owns = False
         self.workers = int(ray.cluster_resources().get("CPU", workers))
-        self._remote = ray.remote(num_cpus=1, max_retries=2)(_ray_run_unit)
+        self._remote = ray.remote(num_cpus=1, max_retries=2, retry_exceptions=False)(_ray_run_unit)
+        self._board = ray.remote(num_cpus=0)(_Board).remote()
         self.pipeline, self.store = pipeline, str(scene_store)
+        self.retries = _Retries()
         self._refs: dict = {}
+        self._cancelled: set = set()
 
     @property
     def capacity(self) -> int:
@@ -177,13 +293,47 @@ class RayExecutor:
         return len(self._refs)
 
     def submit(self, unit: Unit) -> None:
-        self._refs[self._remote.remote(self.pipeline, self.store, unit)] = unit
+        self._board.clear.remote(unit.uid)
+        self._refs[self._remote.remote(self.pipeline, self.store, unit, self.retries.skipped(unit), self._board)] = unit
 
     def completed(self) -> Iterator[tuple[Unit, dict]]:
-        ready, _ = self.ray.wait(list(self._refs), num_returns=1)
+        from ray.exceptions import RayError, RayTaskError
+
+        if not self._refs:
+            return
+        ready, _ = self.ray.wait(list(self._refs), num_returns=1, timeout=WATCH_EVERY_S)
+        if not ready:
+            self._watch()
+            return
         for ref in ready:
             unit = self._refs.pop(ref)
-            yield unit, self.ray.get(ref)
+            self._board.clear.remote(unit.uid)
+            try:
+                res = self.ray.get(ref)
+            except RayTaskError as e:  # an exception inside run_unit (not inside a candidate)
+                cause = getattr(e, "cause", None)
+                if isinstance(cause, DatagenError):
+                    raise DatagenError(str(cause)) from None
+                raise
+            except RayError as e:  # the worker or its node died, or the watchdog cancelled it
+                if ref in self._cancelled:
+                    self._cancelled.discard(ref)
+                else:
+                    self.retries.n_breaks += 1
+                    self.retries.broke(unit, type(e).__name__)
+                self.submit(unit)
+                continue
+            yield unit, res
+
+    def _watch(self) -> None:
+        ages = self.ray.get(self._board.ages.remote())
+        for ref, unit in list(self._refs.items()):
+            m = ages.get(unit.uid)
+            if m is not None and is_stuck(m[1], m[2]) and ref not in self._cancelled:
+                self.retries.hung(unit, m[0])
+                self._cancelled.add(ref)
+                self._board.clear.remote(unit.uid)
+                self.ray.cancel(ref, force=True)
 
     def close(self) -> None:
         for ref in self._refs:
@@ -191,6 +341,8 @@ class RayExecutor:
         self._refs.clear()
         if self._owns:
             self.ray.shutdown()
+        else:
+            self.ray.kill(self._board)
 
 
 def make_executor(name: str, pipeline: Pipeline, scene_store: Path, work_dir: Path, workers: int,

@@ -19,6 +19,7 @@ Commit protocol (kill at any moment, SIGKILL included, then the same command fin
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -57,6 +58,13 @@ class RunReport:
     units_run: int = 0
     units_skipped: int = 0  # planned ahead, found unnecessary before they ran
     units_reused: int = 0
+    # expected timeouts (planner/budget.py): candidate attempts past their budget (each run
+    # again with a larger one), candidates recorded as timeout after every budget, workers the
+    # watchdog ended (stuck in native code), units re-run because their worker died
+    timeouts: int = 0
+    timeouts_final: int = 0
+    worker_hangs: int = 0
+    units_rerun: int = 0
     stage_s: dict[str, float] = field(default_factory=lambda: {s: 0.0 for s in STAGES})
     wall_s: float = 0.0
     workers: int = 0
@@ -78,6 +86,48 @@ class RunReport:
 
 def default_work_dir(out: Path) -> Path:
     return out.parent / f"{out.name}.work"
+
+
+_REPO = Path(__file__).resolve().parents[2]
+
+
+def code_fingerprint() -> str:
+    """A hash of the code that makes rows (every ``.py`` of ``planner/`` and ``datagen/``,
+    the robot files, the schema). A work directory records it: units committed by other code
+    must not be mixed into one dataset, and git alone cannot say so (uncommitted edits)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    files = [*(_REPO / "planner").rglob("*.py"), *(_REPO / "datagen").rglob("*.py"),
+             *(_REPO / "planner" / "robots").glob("*"), *(_REPO / "datasets" / "schema").glob("*.json")]
+    for f in sorted(p for p in files if p.is_file() and "__pycache__" not in p.parts):
+        h.update(str(f.relative_to(_REPO)).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+#: errors of the filesystem the user can fix: one line, and the same command resumes
+_FS_ERRNOS = {errno.EROFS: "the filesystem is read-only", errno.ENOSPC: "no space left on the device",
+              errno.EDQUOT: "disk quota exceeded", errno.EACCES: "permission denied", errno.EPERM: "not permitted"}
+
+
+def _fs_error(e: OSError) -> DatagenError:
+    where = f" ({e.filename})" if e.filename else ""
+    return DatagenError(f"cannot write the dataset or its work directory{where}: {_FS_ERRNOS[e.errno]}; "
+                        "everything committed so far is kept: fix it and run the same command again")
+
+
+def _check_compiler(pipeline: Pipeline) -> None:
+    """The expert planner's compiled back end needs a C compiler; the interpreted fallback
+    solves differently (L-BFGS, other rows), so a generation run does not fall back silently."""
+    from datagen.generate.config import GenerateConfig
+    from planner.backend.native import compiler
+
+    if pipeline.generate.planner != GenerateConfig.planner or pipeline.planner_config().backend == "python":
+        return
+    if compiler() is None:
+        raise DatagenError("no C compiler (cc, gcc or clang) on PATH: the planner's compiled back end needs one "
+                           "(apt-get install gcc); or set backend = \"python\" in the pipeline's [planner] table "
+                           "(slower, and its rows differ)")
 
 
 # ----------------------------------------------------------------------------- scenes
@@ -196,6 +246,8 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
                 report.candidates += s["candidates"]
                 report.converged += s["converged"]
                 report.high += s["high"]
+                report.timeouts += s.get("timeouts", 0)
+                report.timeouts_final += s.get("timeouts_final", 0)
                 cands += s["candidates"]
                 for k, v in s["status"].items():
                     report.status[k] = report.status.get(k, 0) + v
@@ -205,8 +257,15 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
                 pending.extend(st.plan_more(pipeline.generate.expected_yield))
                 bar.update(_kept(streams) - before)
                 el = time.perf_counter() - t_start
-                bar.set_postfix({"cand/s": f"{cands / el:.2f}", "hq": f"{report.high / max(report.converged, 1):.0%}"})
+                post = {"cand/s": f"{cands / el:.2f}", "hq": f"{report.high / max(report.converged, 1):.0%}"}
+                # expected under load: counted here and in the report, never a traceback
+                for k, v in (("timeouts", report.timeouts), ("hung", ex.retries.n_hangs), ("reruns", ex.retries.n_breaks)):
+                    if v:
+                        post[k] = v
+                bar.set_postfix(post)
     finally:
+        report.worker_hangs += ex.retries.n_hangs
+        report.units_rerun += ex.retries.n_breaks
         ex.close()
         bar.close()
 
@@ -289,6 +348,15 @@ def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Pa
 def generate(pipeline: Pipeline, out: str | Path, *, work_dir: str | Path | None = None, ray_address: str | None = None,
              progress: bool = True, keep_work: bool = False) -> RunReport:
     """Make (or finish) the dataset of ``pipeline`` in ``out``; see the module docstring."""
+    try:
+        return _generate(pipeline, out, work_dir=work_dir, ray_address=ray_address, progress=progress, keep_work=keep_work)
+    except OSError as e:
+        if e.errno in _FS_ERRNOS:
+            raise _fs_error(e) from None
+        raise
+
+
+def _generate(pipeline: Pipeline, out: str | Path, *, work_dir, ray_address, progress, keep_work) -> RunReport:
     t_wall = time.perf_counter()
     out = Path(out)
     work = Path(work_dir) if work_dir else default_work_dir(out)
@@ -297,6 +365,7 @@ def generate(pipeline: Pipeline, out: str | Path, *, work_dir: str | Path | None
     from datagen.generate.worker import import_path
 
     import_path(g.planner), import_path(g.labeller)  # fail now, with one line, not in every worker
+    _check_compiler(pipeline)
     ident = json.loads(json.dumps(pipeline.identity()))  # as stored (tuples -> lists)
     if (out / MANIFEST_PATH).exists():
         m = read_json(out / MANIFEST_PATH)
@@ -306,15 +375,21 @@ def generate(pipeline: Pipeline, out: str | Path, *, work_dir: str | Path | None
         report.rows = {s: e["rows"] for s, e in m["splits"].items()}
         shutil.rmtree(work, ignore_errors=True)
         return report
+    code = code_fingerprint()
     if (work / RUN_JSON).exists():
-        if read_json(work / RUN_JSON) != ident:
+        run = read_json(work / RUN_JSON)
+        if run.get("config") != ident:
             raise DatagenError(f"{work} holds an unfinished run of another configuration; "
                                "finish it with its own command, or remove it")
+        if run.get("code") != code:
+            raise DatagenError(f"{work} holds an unfinished run made by other code (code {str(run.get('code'))[:12]}, "
+                               f"this is {code[:12]}); its units would mix two planners' rows: finish it with that "
+                               f"code, or remove {work} to start over")
     else:
         if out.exists() and any(out.iterdir()):
             raise DatagenError(f"{out} exists and is not a dataset of this run; use a new output directory")
         work.mkdir(parents=True, exist_ok=True)
-        write_json(work / RUN_JSON, ident)
+        write_json(work / RUN_JSON, {"config": ident, "code": code})
     train, unseen, entries = make_scenes(pipeline, work, report.stage_s)
     streams = make_streams(g, train, unseen)
     report.quotas = {s: sum(st.quota for st in streams if st.stream == s) for s in STREAMS}

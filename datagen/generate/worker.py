@@ -7,12 +7,15 @@ file metadata) so the driver commits it: the same code serves a local process po
 Ray workers on other machines, which need no shared filesystem (a scene missing from
 the local store is regenerated from its seed, which gives the same scene).
 
-Per-task timeouts: a soft one (``SIGALRM``) interrupts the Python parts (task sampling,
-front end, labelling; not the per-worker and per-scene setup, which runs before them)
-and is recorded as status ``timeout``; IPOPT's own ``max_cpu_time`` bounds the solves. A hard watchdog ends the process if a task runs
-twice its timeout plus 10 s (a hang inside C code); the pool executor then re-runs the
-unit with that candidate recorded as ``timeout`` (it knows which from the unit's
-in-flight marker).
+Per-task budgets (``planner/budget.py``; no signals): each candidate runs under a
+budget of ``task_timeout_s`` that the planner checks between its stages and IPOPT bounds
+with its own time limits. What decides rows are the deterministic caps (iterations,
+expansions, attempts); a candidate that runs past its budget (a loaded machine) is run
+again at once with twice the budget, up to ``TIMEOUT_RETRIES`` times, so load costs time
+and not rows. Only a candidate that exceeds every budget is recorded as ``timeout``; the
+run report counts both. A worker stuck inside native code (no stage seam reached) is
+ended from outside by the executor's watchdog, which reads the candidate marker ``mark``
+writes (``executors.py``).
 """
 
 from __future__ import annotations
@@ -20,13 +23,11 @@ from __future__ import annotations
 import io
 import json
 import os
-import signal
-import threading
 import time
 import traceback
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pyarrow as pa
@@ -35,14 +36,16 @@ import pyarrow.parquet as pq
 from datagen.generate.config import Pipeline
 from datagen.generate.rows import build_row, is_meaningful, make_chunk, metrics_dict
 from datagen.generate.units import Unit, candidate_seed, seed_int, task_id
+from planner import budget
 
 UNIT_META_KEY = b"datagen_generate_unit"
 HARD_EXIT_CODE = 70
 
 
-class TaskTimeout(BaseException):
-    """Raised by the soft per-task timer (a BaseException, so the planner's own
-    ``except Exception`` guards cannot swallow it)."""
+#: a candidate past its budget is run again with 2x, then 4x the budget before it is
+#: recorded as ``timeout`` (the deterministic caps bound a candidate's work, so a larger
+#: budget on a loaded machine reaches the same result)
+TIMEOUT_RETRIES = 2
 
 
 class WorkerContext:
@@ -56,6 +59,14 @@ class WorkerContext:
         self.pipeline, self.cfg = pipeline, pipeline.generate
         self.robot = load_robot()
         self.planner = import_path(self.cfg.planner)(self.robot, pipeline.planner_config(), pipeline.task_config())
+        nlp = getattr(self.planner, "nlp", None)
+        if getattr(nlp, "backend", None) == "python" and pipeline.planner_config().backend == "auto":
+            from datagen.errors import DatagenError
+
+            # the interpreted back end solves differently (other rows): never mix the two
+            raise DatagenError("the planner's compiled back end could not be built on this worker (the C compiler "
+                               "failed, see the warning above); fix the compiler, or set backend = \"python\" in the "
+                               "pipeline's [planner] table")
         self.label = import_path(self.cfg.labeller)
         box = np.asarray(self.cfg.workspace_box).reshape(2, 3)
         self.obs = ObservationBuilder(self.robot, workspace_box=box, pool_points=self.cfg.scene_pool_points)
@@ -117,35 +128,6 @@ def import_path(spec: str) -> Any:
         raise DatagenError(f"cannot import {spec!r}: {e}") from None
 
 
-class _Deadline:
-    """Soft SIGALRM timer (main thread only) plus a hard watchdog thread."""
-
-    def __init__(self, seconds: float) -> None:
-        self.seconds = seconds
-        self.fired = False
-
-    def _soft(self, signum, frame):
-        self.fired = True
-        raise TaskTimeout(f"task exceeded {self.seconds:.0f} s")
-
-    def __enter__(self):
-        self._main = threading.current_thread() is threading.main_thread()
-        if self._main:
-            self._old = signal.signal(signal.SIGALRM, self._soft)
-            signal.setitimer(signal.ITIMER_REAL, self.seconds)
-        self._hard = threading.Timer(2 * self.seconds + 10, lambda: os._exit(HARD_EXIT_CODE))
-        self._hard.daemon = True
-        self._hard.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._hard.cancel()
-        if self._main:
-            signal.setitimer(signal.ITIMER_REAL, 0)
-            signal.signal(signal.SIGALRM, self._old)
-        return False
-
-
 def run_candidate(ctx: WorkerContext, unit: Unit, i: int, timings: Counter) -> tuple[dict, dict | None]:
     """(record, row or None) for candidate ``i`` of ``unit``."""
     from planner.tasks import Rejections
@@ -167,6 +149,9 @@ def run_candidate(ctx: WorkerContext, unit: Unit, i: int, timings: Counter) -> t
     t0 = time.perf_counter()
     plan = ctx.planner.plan(scene, task, unit.mode, np.random.default_rng(plan_ss))
     timings["planning"] += time.perf_counter() - t0
+    if str(plan.status) in budget.TIME_LIMIT_STATUSES:  # IPOPT's own time limit: load, not the task
+        raise budget.DeadlineExceeded("back_end", budget.remaining() or 0.0)
+    budget.check("labelling")
     t0 = time.perf_counter()
     chunk, stored = make_chunk(plan, task, cfg.horizon, cfg.dense_per_segment, cfg.min_base_path_m)
     timings["observations"] += time.perf_counter() - t0
@@ -190,11 +175,12 @@ def run_candidate(ctx: WorkerContext, unit: Unit, i: int, timings: Counter) -> t
 
 
 def run_unit(pipeline: Pipeline, scene_store: str | None, unit: Unit, skip: tuple[int, ...] = (),
-             inflight: str | None = None) -> dict[str, Any]:
+             mark: Callable[[int, float], None] | None = None) -> dict[str, Any]:
     """Run every candidate of ``unit``; returns ``{"uid", "data": parquet bytes, "summary"}``.
 
-    ``skip``: candidates recorded as ``timeout`` without running (they hung a worker
-    before). ``inflight``: a file that holds the candidate being run (pool executor)."""
+    ``skip``: candidates recorded as ``timeout`` without running (they hung a worker twice).
+    ``mark(i, budget_s)``: told before each attempt at a candidate, for the executor's
+    watchdog (which candidate this worker is in, and since when)."""
     from datagen.dataset.schema import row_schema, rows_to_table
 
     t_start = time.perf_counter()
@@ -202,35 +188,36 @@ def run_unit(pipeline: Pipeline, scene_store: str | None, unit: Unit, skip: tupl
     cfg = ctx.cfg
     timings: Counter = Counter()
     # One-time setup (the scene, its fcl world, the robot's fcl hulls: ~2 s here, 25 s on a
-    # loaded machine) runs before the per-task deadlines: inside them it timed out the
+    # loaded machine) runs before the per-task budgets: inside them it timed out the
     # first candidates of a fresh worker under load, so rows depended on machine load.
     t0 = time.perf_counter()
     ctx.checker(ctx.scene(unit.scene))
     timings["scenes"] += time.perf_counter() - t0
     records, rows, kept = [], [], []
+    n_timeouts = 0  # budget firings (each one retried with a larger budget)
     for i in range(unit.start, unit.start + unit.count):
+        tid = task_id(unit.stream, unit.scene.scene_id, i)
         if i in skip:
-            records.append({"i": i, "task_id": task_id(unit.stream, unit.scene.scene_id, i), "status": "timeout",
-                            "qualifies": False, "hard_timeout": True})
+            records.append({"i": i, "task_id": tid, "status": "timeout", "qualifies": False, "hard_timeout": True})
             continue
-        if inflight:
-            Path(inflight).write_text(f"{i} {time.time():.3f}\n")
-        dl = _Deadline(cfg.task_timeout_s)
-        try:
-            with dl:
-                rec, row = run_candidate(ctx, unit, i, timings)
-            if dl.fired:  # swallowed somewhere below: still a timeout
-                raise TaskTimeout()
-        except TaskTimeout:
-            rec, row = {"i": i, "task_id": task_id(unit.stream, unit.scene.scene_id, i), "status": "timeout",
-                        "qualifies": False}, None
-        except Exception as e:  # noqa: BLE001 - one bad candidate must not stop a dataset run
-            if dl.fired:
-                rec = {"i": i, "status": "timeout", "qualifies": False}
-            else:
-                rec = {"i": i, "status": f"error:{type(e).__name__}", "qualifies": False,
-                       "error": traceback.format_exc(limit=4)[-2000:]}
-            rec["task_id"], row = task_id(unit.stream, unit.scene.scene_id, i), None
+        for attempt in range(TIMEOUT_RETRIES + 1):
+            budget_s = cfg.task_timeout_s * 2**attempt
+            if mark is not None:
+                mark(i, budget_s)
+            try:
+                with budget.deadline(budget_s):
+                    rec, row = run_candidate(ctx, unit, i, timings)
+                break
+            except budget.DeadlineExceeded as e:
+                n_timeouts += 1
+                rec, row = {"i": i, "task_id": tid, "status": "timeout", "qualifies": False, "stage": e.stage,
+                            "budget_s": budget_s}, None
+            except Exception as e:  # noqa: BLE001 - one bad candidate must not stop a dataset run
+                rec, row = {"i": i, "task_id": tid, "status": f"error:{type(e).__name__}", "qualifies": False,
+                            "error": traceback.format_exc(limit=4)[-2000:]}, None
+                break
+        if attempt:
+            rec["attempts"] = attempt + 1
         records.append(rec)
         if row is not None:
             rows.append(row)
@@ -248,6 +235,7 @@ def run_unit(pipeline: Pipeline, scene_store: str | None, unit: Unit, skip: tupl
                "converged": sum(1 for r in records if r.get("mode") == "converged"),
                "high": sum(1 for r in records if r.get("quality") == "high" and r.get("mode") == "converged"),
                "status": dict(Counter(r["status"].split(":")[0] for r in records)),
+               "timeouts": n_timeouts, "timeouts_final": sum(1 for r in records if r["status"] == "timeout"),
                "timings": dict(timings), "wall_s": time.perf_counter() - t_start, "setup_s": ctx.setup_s, "pid": os.getpid()}
     return {"uid": unit.uid, "data": buf.getvalue(), "summary": summary}
 

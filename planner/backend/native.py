@@ -20,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import fcntl
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
@@ -30,6 +31,7 @@ import numpy as np
 
 CFLAGS = ("-O1", "-fPIC", "-shared", "-fno-math-errno")
 _LOADED: dict[str, ctypes.CDLL] = {}
+log = logging.getLogger(__name__)
 
 
 class NativeUnavailable(RuntimeError):
@@ -231,14 +233,41 @@ def compile_library(sources: list[str | Path], tag: str) -> Path:
     for t in (*texts, *CFLAGS):
         h.update(t.encode())
     out = cache_dir() / f"{tag}_{h.hexdigest()[:16]}.so"
-    if out.exists():
+    if _intact(out):
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
     with open(out.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # parallel workers: one compiles, the others wait for it
+        if out.exists() and not _intact(out):
+            # a truncated or overwritten cache entry (a full disk, a crash of another tool):
+            # rebuilt, never loaded
+            log.warning("compiled planner library %s is corrupt; rebuilding it", out)
+            out.unlink()
         if not out.exists():
             _compile(cc, texts, out, tag)
     return out
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _intact(path: Path) -> bool:
+    """The cached library is the one that was compiled: its SHA-256 matches the one written
+    beside it at compile time (an entry without one, from older code, must at least load)."""
+    if not path.exists():
+        return False
+    side = path.with_suffix(".sha256")
+    try:
+        if side.exists():
+            return side.read_text().strip() == _digest(path)
+        ctypes.CDLL(str(path))
+        tmp = side.with_name(f".{side.name}.{os.getpid()}")
+        tmp.write_text(_digest(path) + "\n")
+        os.replace(tmp, side)
+        return True
+    except OSError:
+        return False
 
 
 def _compile(cc: str, texts: list[str], out: Path, tag: str) -> None:
@@ -252,6 +281,9 @@ def _compile(cc: str, texts: list[str], out: Path, tag: str) -> None:
         proc = subprocess.run([cc, *CFLAGS, *paths, "-o", str(lib), "-lm"], capture_output=True, text=True)
         if proc.returncode != 0:
             raise NativeUnavailable(f"{cc} failed on {tag}: {proc.stderr.strip()[-800:]}")
+        side = Path(tmp) / "lib.sha256"
+        side.write_text(_digest(lib) + "\n")
+        os.replace(side, out.with_suffix(".sha256"))  # before the library: a reader checks it against this
         os.replace(lib, out)  # atomic: a reader never sees a half-written library
 
 

@@ -233,6 +233,9 @@ class TrajectoryNLP:
             "ipopt.acceptable_iter": int(acceptable_iter),
             "ipopt.acceptable_obj_change_tol": float(obj_change_tol),
             "ipopt.max_cpu_time": float(max_cpu_time),
+            # the same cap on wall time: a safety net on a loaded machine (planner/budget.py);
+            # the iteration cap is what decides a solve
+            "ipopt.max_wall_time": float(max_cpu_time),
         })  # fmt: skip
 
     @staticmethod

@@ -23,6 +23,9 @@ from planner.robot import kinematics as K
 from planner.tasks import Task
 
 SLEEP_S = float(os.environ.get("SYNTH_PLANNER_SLEEP_S", "0"))
+# a task id ending in this hangs its plan (stands for a solve stuck in native code: no
+# stage seam is reached, so only the executor's watchdog can end it)
+HANG = os.environ.get("SYNTH_PLANNER_HANG", "")
 
 
 @dataclass
@@ -63,6 +66,8 @@ class SyntheticPlanner:
         return Task(task_id, scene.id, int(seed), start, T, K.goal_points(self.robot, goal), "synthetic", goal)
 
     def plan(self, scene, task, mode="converged", rng=None):
+        if HANG and task.task_id.endswith(HANG):
+            time.sleep(3600)
         if SLEEP_S:
             time.sleep(SLEEP_S)
         end = 1.0 if mode == "converged" else 0.9
