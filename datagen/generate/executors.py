@@ -241,7 +241,21 @@ class _Board:
         return {u: (i, now - t, b) for u, (i, t, b) in self.marks.items()}
 
 
-def _ray_run_unit(pipeline: Pipeline, store: str, unit: Unit, skip: tuple[int, ...], board) -> dict:
+_NODE_CODE: str | None = None
+
+
+def _ray_run_unit(pipeline: Pipeline, store: str, unit: Unit, skip: tuple[int, ...], board, code: str) -> dict:
+    global _NODE_CODE
+    if _NODE_CODE is None:
+        from datagen.generate.run import code_fingerprint
+
+        _NODE_CODE = code_fingerprint()
+    if _NODE_CODE != code:  # a node with another checkout would give other rows
+        import socket
+
+        raise DatagenError(f"Ray node {socket.gethostname()} runs other code than the driver (code {_NODE_CODE[:12]}, "
+                           f"driver {code[:12]}): give every node the same checkout (see README, Ray cluster)")
+
     def mark(i: int, budget_s: float) -> None:
         board.mark.remote(unit.uid, i, budget_s)
 
@@ -281,6 +295,9 @@ class RayExecutor:
         self._remote = ray.remote(num_cpus=1, max_retries=2, retry_exceptions=False)(_ray_run_unit)
         self._board = ray.remote(num_cpus=0)(_Board).remote()
         self.pipeline, self.store = pipeline, str(scene_store)
+        from datagen.generate.run import code_fingerprint
+
+        self._code = code_fingerprint()
         self.retries = _Retries()
         self._refs: dict = {}
         self._cancelled: set = set()
@@ -294,7 +311,8 @@ class RayExecutor:
 
     def submit(self, unit: Unit) -> None:
         self._board.clear.remote(unit.uid)
-        self._refs[self._remote.remote(self.pipeline, self.store, unit, self.retries.skipped(unit), self._board)] = unit
+        self._refs[self._remote.remote(self.pipeline, self.store, unit, self.retries.skipped(unit), self._board,
+                                       self._code)] = unit
 
     def completed(self) -> Iterator[tuple[Unit, dict]]:
         from ray.exceptions import RayError, RayTaskError

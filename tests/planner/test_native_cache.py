@@ -1,0 +1,47 @@
+"""A corrupt compiled-library cache entry is rebuilt, never loaded (a full disk or a crash
+of another tool can leave a truncated ``.so`` under ~/.cache/rlmm-datagen/native)."""
+
+from __future__ import annotations
+
+import ctypes
+
+import pytest
+
+from planner.backend import native
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    if native.compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("RLMM_CACHE_DIR", str(tmp_path))
+    return tmp_path / "native"
+
+
+def test_a_truncated_library_is_rebuilt(cache):
+    src = [native.esdf_source({"esdf_t": 4})]
+    lib = native.compile_library(src, "esdf")
+    good = lib.read_bytes()
+    lib.write_bytes(good[: len(good) // 3])  # truncated
+    again = native.compile_library(src, "esdf")
+    assert again == lib and lib.read_bytes() == good
+    ctypes.CDLL(str(again))
+
+
+def test_an_overwritten_library_that_still_loads_is_rebuilt(cache):
+    """Bytes changed but still an ELF the loader takes: only the recorded digest tells."""
+    src = [native.esdf_source({"esdf_u": 4})]
+    lib = native.compile_library(src, "esdf")
+    good = lib.read_bytes()
+    other = native.compile_library([native.esdf_source({"esdf_v": 4})], "esdf")
+    lib.write_bytes(other.read_bytes())
+    assert native.compile_library(src, "esdf") == lib and lib.read_bytes() == good
+
+
+def test_an_entry_from_older_code_without_a_digest_is_kept_if_it_loads(cache):
+    src = [native.esdf_source({"esdf_w": 4})]
+    lib = native.compile_library(src, "esdf")
+    lib.with_suffix(".sha256").unlink()
+    mtime = lib.stat().st_mtime_ns
+    assert native.compile_library(src, "esdf") == lib and lib.stat().st_mtime_ns == mtime
+    assert lib.with_suffix(".sha256").exists()
