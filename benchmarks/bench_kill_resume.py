@@ -11,7 +11,7 @@ does one of:
 * ``pool_worker`` : pool executor; SIGKILL one busy pool worker (the run goes on), then the driver;
 * ``ray_worker``  : Ray executor; SIGKILL one Ray worker process (``ray::...``), then the driver;
 * ``finalize``    : once the work is done, SIGKILL the driver while it writes shards, scenes
-                    and the manifest (after a random 0-3 s from the first file in ``<out>``).
+                    and the manifest (after a random 0-1.5 s from the first file in ``<out>``).
 
 After a driver kill every process the driver had started (pool workers, the local Ray
 instance) is killed too, from a snapshot of its process tree, so nothing of the killed run
@@ -172,10 +172,10 @@ def cycle(kind: str, gen_args: list[str], out: Path, rng: random.Random, log) ->
         while time.time() < end and proc.poll() is None and not in_finalize(out):
             time.sleep(0.05)
         if proc.poll() is None:
-            time.sleep(rng.uniform(0.0, 3.0))
+            time.sleep(rng.uniform(0.0, 1.5))
     elif kind in ("pool_worker", "ray_worker"):
         find = pool_workers if kind == "pool_worker" else ray_workers
-        end = time.time() + rng.uniform(8.0, 30.0)
+        end = time.time() + rng.uniform(10.0, 45.0)
         victims: list[int] = []
         while time.time() < end and proc.poll() is None and not victims:
             victims = find(proc.pid)
@@ -185,9 +185,12 @@ def cycle(kind: str, gen_args: list[str], out: Path, rng: random.Random, log) ->
             v = rng.choice(victims)
             if _kill(v):
                 ev["kills"].append({"target": kind, "t_s": round(time.time() - t0, 2)})
-        wait_or_timeout(proc, rng.uniform(3.0, 15.0))
+        wait_or_timeout(proc, rng.uniform(5.0, 30.0))
     else:
-        wait_or_timeout(proc, rng.uniform(2.0, 25.0))
+        # a start (imports, scenes, workers building their NLPs) takes 10-20 s on the loaded
+        # 2-core box and a paper unit (8 candidates) about as long: kills spread over 5-60 s
+        # land in start-up, mid-unit and between commits
+        wait_or_timeout(proc, rng.uniform(5.0, 60.0))
     if proc.poll() is None:
         ev["kills"].append({"target": "driver" if kind != "finalize" else "driver_in_finalize",
                             "t_s": round(time.time() - t0, 2)})
@@ -232,7 +235,7 @@ def main(argv=None) -> int:
         if (out / "manifest.json").exists():
             break  # finished before enough kills: reported as such
         if in_finalize(out) or finalize_seen:
-            kind = "finalize" if rng.random() < 0.6 else rng.choice(["driver", "pool_worker", "ray_worker"])
+            kind = "finalize"  # every unit is committed: what is left to kill is the finalize
             finalize_seen += 1
         else:
             x = rng.random()

@@ -21,7 +21,7 @@ from datagen.errors import DatagenError
 from datagen.generate import executors, generate, load_pipeline
 from datagen.generate.run import RUN_JSON, default_work_dir
 from tests.datagen.generate import synthetic_planner
-from tests.datagen.generate.test_run import SYNTH, _assert_same, _rows
+from tests.datagen.generate.test_run import SYNTH, _assert_same, _rows, need_ray
 
 # smaller than test_run's: one scene, il 3 + rl 1 + 1 suboptimal (these runs are repeated)
 SMALL = (SYNTH.replace("unseen_scenes = 1", "unseen_scenes = 0").replace("il = 4", "il = 3").replace("rl = 4", "rl = 1")
@@ -86,7 +86,7 @@ def test_a_worker_stuck_in_native_code_is_ended_and_its_candidate_recorded(tmp_p
     unit runs again, the candidate hangs again and is then recorded as timeout; every other
     candidate, and every quota, is as without the hang."""
     if executor == "ray":
-        pytest.importorskip("ray")
+        need_ray()
     _fast_watchdog(monkeypatch)
     monkeypatch.setenv("SYNTH_PLANNER_HANG", "il/00001")
     rep = generate(load_pipeline(_with_timeout(tmp_path, 0.5, executor=executor)), tmp_path / "ds", progress=False,

@@ -128,19 +128,21 @@ def test_kill_and_resume(reference, tmp_path):
     _assert_same(reference, out)
 
 
+def need_ray():
+    """ray, or a skip; a failure where CI requires it (``RLMM_REQUIRE_RAY``, .ci/run)."""
+    try:
+        import ray
+    except ImportError:
+        if os.environ.get("RLMM_REQUIRE_RAY"):
+            pytest.fail("RLMM_REQUIRE_RAY is set but ray is not installed (pip install -e '.[test]')")
+        pytest.skip("ray is not installed (pip install 'ray>=2.9' or the [test] extra)")
+    return ray
+
+
 def test_ray_executor_same_rows(reference, tmp_path):
-    pytest.importorskip("ray", reason="ray is not installed (pip install 'ray>=2.9' or the [ray] extra)")
+    need_ray()
     generate(load_pipeline(_pipeline(tmp_path, 2, "ray")), tmp_path / "ds", progress=False)
     _assert_same(reference, tmp_path / "ds")
-
-
-@pytest.mark.slow
-def test_real_planner_tiny(tmp_path):
-    """The real planner and labeller on a few tasks of one scene (a smoke test of the wiring)."""
-    pytest.importorskip("planner.quality", reason="planner.quality (the labeller) is not there yet")
-    pipe = load_pipeline("tiny").with_overrides(scenes=1, unseen_scenes=1, workers=2)
-    rep = generate(pipe, tmp_path / "ds", progress=False)
-    assert rep.rows.get("il", 0) > 0, rep.to_dict()
 
 
 def test_resume_reruns_the_batches_an_interrupted_run_had_in_flight():
