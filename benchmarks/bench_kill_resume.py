@@ -132,9 +132,9 @@ def pool_workers(pid: int) -> list[int]:
 
 
 def ray_workers(pid: int) -> list[int]:
-    d = descendants(pid)
-    busy = [p for p, c in d.items() if c.startswith("ray::_ray_run_unit")]
-    return busy or [p for p, c in d.items() if c.startswith("ray::") and "IDLE" not in c and "_Board" not in c]
+    """Ray worker processes running a unit (not Ray's own agents: killing the raylet's
+    RuntimeEnvAgent takes the whole local node down, a different fault)."""
+    return [p for p, c in descendants(pid).items() if c.startswith("ray::_ray_run_unit")]
 
 
 # ----------------------------------------------------------------------------- the proof

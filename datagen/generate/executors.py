@@ -135,6 +135,7 @@ class PoolExecutor:
         self._pool = self._new_pool()
         self._futs: dict = {}
         self._killed: set[int] = set()  # pids the watchdog ended
+        self._watched = time.monotonic()
 
     def _new_pool(self) -> ProcessPoolExecutor:
         # spawn children copy os.environ when they start (lazily, at submits), and they
@@ -164,8 +165,10 @@ class PoolExecutor:
         if not self._futs:
             return
         done, _ = wait(list(self._futs), timeout=WATCH_EVERY_S, return_when=FIRST_COMPLETED)
-        if not done:
+        if time.monotonic() - self._watched >= WATCH_EVERY_S:  # also while other units keep finishing
+            self._watched = time.monotonic()
             self._watch()
+        if not done:
             return
         broken = []
         for fut in done:
@@ -259,6 +262,8 @@ def _ray_run_unit(pipeline: Pipeline, store: str, unit: Unit, skip: tuple[int, .
     def mark(i: int, budget_s: float) -> None:
         board.mark.remote(unit.uid, i, budget_s)
 
+    board.clear.remote(unit.uid)  # a retry (Ray's own, after its worker died): the old mark is stale
+
     return run_unit(pipeline, store if os.path.isdir(store) else None, unit, skip, mark)
 
 
@@ -293,7 +298,8 @@ class RayExecutor:
             self._owns = False
         self.workers = int(ray.cluster_resources().get("CPU", workers))
         self._remote = ray.remote(num_cpus=1, max_retries=2, retry_exceptions=False)(_ray_run_unit)
-        self._board = ray.remote(num_cpus=0)(_Board).remote()
+        # restarted elsewhere if its node dies (its marks are lost, the handles stay valid)
+        self._board = ray.remote(num_cpus=0, max_restarts=-1)(_Board).remote()
         self.pipeline, self.store = pipeline, str(scene_store)
         from datagen.generate.run import code_fingerprint
 
@@ -301,6 +307,7 @@ class RayExecutor:
         self.retries = _Retries()
         self._refs: dict = {}
         self._cancelled: set = set()
+        self._watched = time.monotonic()
 
     @property
     def capacity(self) -> int:
@@ -320,8 +327,10 @@ class RayExecutor:
         if not self._refs:
             return
         ready, _ = self.ray.wait(list(self._refs), num_returns=1, timeout=WATCH_EVERY_S)
-        if not ready:
+        if time.monotonic() - self._watched >= WATCH_EVERY_S:  # also while other units keep finishing
+            self._watched = time.monotonic()
             self._watch()
+        if not ready:
             return
         for ref in ready:
             unit = self._refs.pop(ref)
@@ -344,7 +353,12 @@ class RayExecutor:
             yield unit, res
 
     def _watch(self) -> None:
-        ages = self.ray.get(self._board.ages.remote())
+        from ray.exceptions import RayError
+
+        try:
+            ages = self.ray.get(self._board.ages.remote(), timeout=30)
+        except (RayError, TimeoutError):  # the board is restarting (its node died): next time
+            return
         for ref, unit in list(self._refs.items()):
             m = ages.get(unit.uid)
             if m is not None and is_stuck(m[1], m[2]) and ref not in self._cancelled:
