@@ -11,7 +11,7 @@ does one of:
 * ``pool_worker`` : pool executor; SIGKILL one busy pool worker (the run goes on), then the driver;
 * ``ray_worker``  : Ray executor; SIGKILL one Ray worker process (``ray::...``), then the driver;
 * ``finalize``    : once the work is done, SIGKILL the driver while it writes shards, scenes
-                    and the manifest (after a random 0-1.5 s from the first file in ``<out>``).
+                    and the manifest (after a random 0-1 s from its first write in ``<out>``).
 
 After a driver kill every process the driver had started (pool workers, the local Ray
 instance) is killed too, from a snapshot of its process tree, so nothing of the killed run
@@ -148,17 +148,35 @@ def units_done(out: Path) -> int:
     return len(list(d.glob("*.parquet"))) if d.is_dir() else 0
 
 
-def wait_or_timeout(proc: subprocess.Popen, seconds: float) -> bool:
-    """True if the process ended within ``seconds``."""
-    try:
-        proc.wait(timeout=seconds)
-        return True
-    except subprocess.TimeoutExpired:
-        return False
+def wait_or_timeout(proc: subprocess.Popen, seconds: float, out: Path, rng: random.Random, t0: float) -> bool:
+    """True if the process ended within ``seconds``. If it reaches the finalize first, it is
+    left 0-1 s into it (then killed by the caller): a run never finishes in a kill cycle."""
+    end = time.time() + seconds
+    while time.time() < end:
+        if proc.poll() is not None:
+            return True
+        if finalizing_since(out, t0):
+            time.sleep(rng.uniform(0.0, 1.0))
+            return proc.poll() is not None
+        time.sleep(0.05)
+    return False
 
 
 def in_finalize(out: Path) -> bool:
     return out.is_dir() and any(out.iterdir())
+
+
+def finalizing_since(out: Path, t0: float) -> bool:
+    """This start writes the dataset: a file under ``out`` newer than the start."""
+    if not out.is_dir():
+        return False
+    for p in out.rglob("*"):
+        try:
+            if p.stat().st_mtime > t0:
+                return True
+        except OSError:
+            pass
+    return False
 
 
 def cycle(kind: str, gen_args: list[str], out: Path, rng: random.Random, log) -> dict:
@@ -169,15 +187,15 @@ def cycle(kind: str, gen_args: list[str], out: Path, rng: random.Random, log) ->
     ev = {"kind": kind, "executor": executor, "units_before": units_done(out), "kills": []}
     if kind == "finalize":
         end = time.time() + 600
-        while time.time() < end and proc.poll() is None and not in_finalize(out):
+        while time.time() < end and proc.poll() is None and not finalizing_since(out, t0):
             time.sleep(0.05)
         if proc.poll() is None:
-            time.sleep(rng.uniform(0.0, 1.5))
+            time.sleep(rng.uniform(0.0, 1.0))
     elif kind in ("pool_worker", "ray_worker"):
         find = pool_workers if kind == "pool_worker" else ray_workers
         end = time.time() + rng.uniform(10.0, 45.0)
         victims: list[int] = []
-        while time.time() < end and proc.poll() is None and not victims:
+        while time.time() < end and proc.poll() is None and not victims and not finalizing_since(out, t0):
             victims = find(proc.pid)
             time.sleep(0.2)
         if victims and proc.poll() is None:
@@ -185,14 +203,14 @@ def cycle(kind: str, gen_args: list[str], out: Path, rng: random.Random, log) ->
             v = rng.choice(victims)
             if _kill(v):
                 ev["kills"].append({"target": kind, "t_s": round(time.time() - t0, 2)})
-        wait_or_timeout(proc, rng.uniform(5.0, 30.0))
+        wait_or_timeout(proc, rng.uniform(5.0, 30.0), out, rng, t0)
     else:
         # a start (imports, scenes, workers building their NLPs) takes 10-20 s on the loaded
         # 2-core box and a paper unit (8 candidates) about as long: kills spread over 5-60 s
         # land in start-up, mid-unit and between commits
-        wait_or_timeout(proc, rng.uniform(5.0, 60.0))
+        wait_or_timeout(proc, rng.uniform(5.0, 60.0), out, rng, t0)
     if proc.poll() is None:
-        ev["kills"].append({"target": "driver" if kind != "finalize" else "driver_in_finalize",
+        ev["kills"].append({"target": "driver_in_finalize" if finalizing_since(out, t0) else "driver",
                             "t_s": round(time.time() - t0, 2)})
         kill_tree(proc)
     else:

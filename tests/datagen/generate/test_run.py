@@ -125,6 +125,7 @@ def test_kill_and_resume(reference, tmp_path):
     log = again.communicate(timeout=300)[0].decode()
     assert again.returncode == 0, log[-2000:]
     assert "reused" in log and f"reused {done_before}" in log
+    assert "Traceback" not in log and "Exception ignored" not in log, log[-2000:]
     _assert_same(reference, out)
 
 
