@@ -267,6 +267,21 @@ def _ray_run_unit(pipeline: Pipeline, store: str, unit: Unit, skip: tuple[int, .
     return run_unit(pipeline, store if os.path.isdir(store) else None, unit, skip, mark)
 
 
+def _probe(address: str) -> None:
+    """A ``host:port`` cluster address must accept a connection: ``ray.init`` retries an
+    unreachable one for minutes, printing a warning every few seconds."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # "auto", "ray://...": Ray resolves and reports these itself
+    try:
+        socket.create_connection((host, int(port)), timeout=10).close()
+    except OSError as e:
+        raise DatagenError(f"no Ray cluster answers at {address} ({e.strerror or e}); start one "
+                           f"(ray start --head --port {port}) or fix --ray-address") from None
+
+
 class RayExecutor:
     """Ray tasks; see the module docstring."""
 
@@ -286,6 +301,8 @@ class RayExecutor:
             if os.environ.get("RLMM_CACHE_DIR"):
                 env_vars["RLMM_CACHE_DIR"] = os.environ["RLMM_CACHE_DIR"]
             env = {"env_vars": env_vars}
+            if address:
+                _probe(address)
             try:
                 if address:
                     ray.init(address=address, runtime_env=env, log_to_driver=False)

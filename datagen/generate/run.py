@@ -366,6 +366,10 @@ def _generate(pipeline: Pipeline, out: str | Path, *, work_dir, ray_address, pro
 
     import_path(g.planner), import_path(g.labeller)  # fail now, with one line, not in every worker
     _check_compiler(pipeline)
+    if g.executor == "ray" and ray_address:
+        from datagen.generate.executors import _probe
+
+        _probe(ray_address)  # before any work: an unreachable cluster is one line, not minutes of retries
     ident = json.loads(json.dumps(pipeline.identity()))  # as stored (tuples -> lists)
     if (out / MANIFEST_PATH).exists():
         m = read_json(out / MANIFEST_PATH)

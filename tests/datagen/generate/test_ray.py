@@ -38,10 +38,18 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+# `ray start --node-ip-address 127.0.0.1` replaces a loopback address by the machine's
+# outward one (ray._private.services.resolve_ip_for_localhost); this test cluster must stay
+# on loopback, so its nodes and the driver keep the address they are given
+_LOOPBACK = ("import sys, ray._private.services as s; s.resolve_ip_for_localhost = lambda h: h; "
+             "from ray.scripts.scripts import main; sys.argv[0] = 'ray'; main()")
+
+
 def _ray_cli(*args: str) -> None:
-    p = subprocess.run([sys.executable, "-m", "ray.scripts.scripts", "start", *args, "--node-ip-address", "127.0.0.1",
+    p = subprocess.run([sys.executable, "-c", _LOOPBACK, "start", *args, "--node-ip-address", "127.0.0.1",
                         "--num-cpus", "1", "--disable-usage-stats"], capture_output=True, text=True, timeout=180)
     assert p.returncode == 0, p.stdout[-1500:] + p.stderr[-1500:]
+    assert "Local node IP: 127.0.0.1" in p.stdout + p.stderr
 
 
 def _kill_cluster(temp_dir: str) -> None:
@@ -65,8 +73,12 @@ def _kill_cluster(temp_dir: str) -> None:
 
 
 @pytest.mark.slow
-def test_two_node_cluster_same_rows(reference, tmp_path):
+def test_two_node_cluster_same_rows(reference, tmp_path, monkeypatch):
+    """A head and a second node on this machine, every address loopback: the pool's rows."""
     ray = need_ray()
+    import ray._private.services as services
+
+    monkeypatch.setattr(services, "resolve_ip_for_localhost", lambda h: h)  # the driver too
     temp_dir, port = f"/tmp/rlmm-ray-{os.getpid()}-{time.time_ns() % 10**6}", _free_port()
     try:
         _ray_cli("--head", "--port", str(port), "--temp-dir", temp_dir, "--include-dashboard", "false")
@@ -77,8 +89,18 @@ def test_two_node_cluster_same_rows(reference, tmp_path):
         _assert_same(reference, tmp_path / "ds")
         ray.init(address=f"127.0.0.1:{port}")
         try:
-            assert sum(1 for n in ray.nodes() if n["Alive"]) == 2
+            assert [n["NodeManagerAddress"] for n in ray.nodes() if n["Alive"]] == ["127.0.0.1"] * 2
         finally:
             ray.shutdown()
     finally:
         _kill_cluster(temp_dir)
+
+
+def test_an_unreachable_cluster_address_is_one_line_before_any_work(tmp_path, capsys):
+    from datagen.cli import main
+
+    rc = main(["generate", "--config", str(_pipeline(tmp_path, 1, "ray")), "--out", str(tmp_path / "ds"),
+               "--ray-address", f"127.0.0.1:{_free_port()}", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "no Ray cluster answers" in err, err
+    assert not (tmp_path / "ds").exists() and not (tmp_path / "ds.work").exists()
