@@ -39,7 +39,6 @@ from datagen.generate.units import Unit, candidate_seed, seed_int, task_id
 from planner import budget
 
 UNIT_META_KEY = b"datagen_generate_unit"
-HARD_EXIT_CODE = 70
 
 
 #: a candidate past its budget is run again with 2x, then 4x the budget before it is
