@@ -141,11 +141,23 @@ def test_kill_and_resume(reference, tmp_path):
     log = again.communicate(timeout=300)[0].decode()
     assert again.returncode == 0, log[-2000:]
     assert "reused" in log and f"reused {done_before}" in log
+    assert "Traceback" not in log and "Exception ignored" not in log, log[-2000:]
     _assert_same(reference, out)
 
 
+def need_ray():
+    """ray, or a skip; a failure where CI requires it (``RLMM_REQUIRE_RAY``, .ci/run)."""
+    try:
+        import ray
+    except ImportError:
+        if os.environ.get("RLMM_REQUIRE_RAY"):
+            pytest.fail("RLMM_REQUIRE_RAY is set but ray is not installed (pip install -e '.[test]')")
+        pytest.skip("ray is not installed (pip install 'ray>=2.9' or the [test] extra)")
+    return ray
+
+
 def test_ray_executor_same_rows(reference, tmp_path):
-    pytest.importorskip("ray", reason="ray is not installed (pip install 'ray>=2.9' or the [ray] extra)")
+    need_ray()
     generate(load_pipeline(_pipeline(tmp_path, 2, "ray")), tmp_path / "ds", progress=False)
     _assert_same(reference, tmp_path / "ds")
 
