@@ -267,6 +267,19 @@ def _ray_run_unit(pipeline: Pipeline, store: str, unit: Unit, skip: tuple[int, .
     return run_unit(pipeline, store if os.path.isdir(store) else None, unit, skip, mark)
 
 
+def _local_loopback(ray) -> str:
+    """A local Ray instance talks over loopback only: by default Ray binds its services to the
+    machine's outward address (``resolve_ip_for_localhost`` replaces 127.0.0.1 by it), which
+    puts a one-machine run's traffic on a network interface for nothing."""
+    try:
+        import ray._private.services as services
+
+        services.resolve_ip_for_localhost = lambda host: host
+    except (ImportError, AttributeError):  # another Ray layout: its default address then
+        pass
+    return "127.0.0.1"
+
+
 def _probe(address: str) -> None:
     """A ``host:port`` cluster address must accept a connection: ``ray.init`` retries an
     unreachable one for minutes, printing a warning every few seconds."""
@@ -307,7 +320,8 @@ class RayExecutor:
                 if address:
                     ray.init(address=address, runtime_env=env, log_to_driver=False)
                 else:
-                    ray.init(num_cpus=workers, runtime_env=env, log_to_driver=False, include_dashboard=False)
+                    ray.init(num_cpus=workers, runtime_env=env, log_to_driver=False, include_dashboard=False,
+                             _node_ip_address=_local_loopback(ray))
             except ConnectionError as e:
                 raise DatagenError(f"cannot join the Ray cluster at {address!r}: {str(e).splitlines()[0]}") from None
             self._owns = True
