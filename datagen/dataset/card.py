@@ -8,7 +8,8 @@ import json
 from datagen.dataset.layout import SPLITS
 
 _SPLIT_MEANING = {"il": "imitation (high quality only)", "rl": "offline RL (high quality + suboptimal)",
-                  "seen": "evaluation, held-out tasks in training scenes", "unseen": "evaluation, tasks in unseen scenes"}
+                  "seen": "evaluation, held-out tasks in training scenes", "unseen": "evaluation, tasks in unseen scenes",
+                  "real": "evaluation, tasks in imported real maps (scans, reconstructions)"}
 
 
 def _fmt(x: float) -> str:

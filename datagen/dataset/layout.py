@@ -9,6 +9,7 @@ the validator, the merger and the loaders agree without talking to each other:
     README.md                the dataset card
     data/<split>/shard-00000.parquet
     mcap/<split>/shard-00000.mcap
+    scenes/<scene id>/       the geometry of every scene a row names (scene.json + .npz)
 """
 
 from __future__ import annotations
@@ -33,11 +34,14 @@ SCENES_PATH = "scenes.parquet"
 CARD_PATH = "README.md"
 DATA_DIR = "data"
 MCAP_DIR = "mcap"
+#: The scene store the rows were labelled on (``<dataset>/scenes/<scene id>/``, see
+#: ``datagen.scenes.store``): geometry travels with the dataset, imported scans included.
+SCENE_STORE_DIR = "scenes"
 SHARD_NAME = "shard-{index:05d}"
 SHARD_RE = re.compile(r"^shard-(\d{5})\.(parquet|mcap)$")
 
 #: Splits in their canonical order (manifest, statistics and merge iterate in this order).
-SPLITS = ("il", "rl", "seen", "unseen")
+SPLITS = ("il", "rl", "seen", "unseen", "real")
 
 
 def parquet_path(split: str, index: int) -> str:

@@ -3,7 +3,7 @@
 Nothing is averaged from the inputs' statistics: the shards are copied (renumbered, and
 re-keyed if ids collide; inputs that share a task, the same scene, start and target, are
 refused, since re-keying would hide the duplicate), then the merged dataset is finished
-by the same code as a generated one, so statistics, counts and the reward normalization over the merged ``rl``
+by the same code as a generated one (the inputs' ``scenes/`` geometry copied along), so statistics, counts and the reward normalization over the merged ``rl``
 split are recomputed exactly from the rows. The output appears atomically (built beside
 it, then renamed).
 """
@@ -17,7 +17,8 @@ from pathlib import Path
 import pyarrow as pa
 
 from datagen.dataset.finalize import finalize_dataset
-from datagen.dataset.layout import FORMAT_VERSION, MANIFEST_PATH, SCENES_PATH, SPLITS, mcap_path, parquet_path, sha256_file
+from datagen.dataset.layout import (FORMAT_VERSION, MANIFEST_PATH, SCENE_STORE_DIR, SCENES_PATH, SPLITS, mcap_path, parquet_path,
+                                    sha256_file)
 from datagen.dataset.manifest import major
 from datagen.dataset.reader import load_manifest, read_table
 from datagen.dataset.schema import row_schema
@@ -53,6 +54,27 @@ def _scenes(paths: list[Path]) -> list[dict]:
                 raise DatagenError(f"scene {s['scene_id']!r} differs between inputs (same id, other geometry)")
             merged[s["scene_id"]] = s
     return list(merged.values())
+
+
+def _scene_dir_digest(d: Path) -> dict[str, str]:
+    return {f.relative_to(d).as_posix(): sha256_file(f) for f in sorted(d.rglob("*")) if f.is_file()}
+
+
+def _copy_scene_store(paths: list[Path], scene_ids: list[str], dst: Path) -> None:
+    """``scenes/<id>/`` of every scene into ``dst``: the geometry the rows were labelled on
+    (``training evaluate`` and ``validate`` read it). A scene in several inputs must be the
+    same bytes; a scene no input has geometry for stops the merge (the result could not be
+    evaluated or re-checked)."""
+    for sid in scene_ids:
+        have = [p / SCENE_STORE_DIR / sid for p in paths if (p / SCENE_STORE_DIR / sid / "scene.json").is_file()]
+        if not have:
+            raise DatagenError(f"scene {sid!r}: no input has its geometry ({SCENE_STORE_DIR}/{sid}/); "
+                               "datasets made before scenes were stored cannot be merged")
+        ref = _scene_dir_digest(have[0])
+        for other in have[1:]:
+            if _scene_dir_digest(other) != ref:
+                raise DatagenError(f"scene {sid!r}: {have[0]} and {other} differ (same id, other geometry)")
+        shutil.copytree(have[0], dst / SCENE_STORE_DIR / sid)
 
 
 def _needs_rekey(paths: list[Path], manifests: list[dict]) -> bool:
@@ -164,6 +186,7 @@ def merge(inputs: list[str | Path], out: str | Path) -> dict:
         problems = split_problems(ids, tasks, scene_use)
         if problems:
             raise DatagenError(f"merged splits would overlap: {problems[0]}")
+        _copy_scene_store(paths, sorted({s["scene_id"] for s in scenes}), tmp)
         merged_from = [{"path": str(p), "format_version": m["format_version"], "code_version": m["code_version"],
                         "rows": {s: e["rows"] for s, e in m["splits"].items()},
                         "manifest_sha256": sha256_file(p / MANIFEST_PATH), "id_prefix": f"d{j}:" if rekey else ""}

@@ -27,6 +27,31 @@ def synthetic_scenes(k: int, prefix: str = "room") -> list[dict]:
     return out
 
 
+def write_synthetic_scene_store(root, entries: list[dict]) -> None:
+    """``<root>/scenes/<id>/`` for scene-table ``entries``: the room's boxes as convex pieces
+    on a coarse grid, saved like any generated scene, so a synthetic dataset carries its
+    geometry as ``validate`` and ``merge`` require."""
+    from pathlib import Path
+
+    from datagen.dataset.layout import SCENE_STORE_DIR
+    from datagen.scenes.config import GridConfig
+    from datagen.scenes.pieces import PieceBuilder
+    from datagen.scenes.scene import Scene, build_grids, known_from_rects
+    from datagen.scenes.store import SceneStore
+
+    grid = GridConfig(esdf_resolution_m=0.1, floor_resolution_m=0.1, esdf_margin_m=0.1)
+    store = SceneStore(Path(root) / SCENE_STORE_DIR)
+    for e in entries:
+        b = PieceBuilder()
+        for cx, cy, cz, sx, sy, sz, yaw in e["boxes"]:
+            b.add_box([cx, cy, cz], [sx, sy, sz], yaw, "box")
+        pieces = b.build()
+        bounds = np.asarray(e["bounds"], dtype=np.float64)
+        esdf, floor, _, _ = build_grids(pieces, bounds, known_from_rects([[*bounds[0, :2], *bounds[1, :2]]]), grid)
+        store.save(Scene(e["scene_id"], str(e.get("kind", "procedural")), int(e.get("seed", -1)), {"synthetic": True}, bounds,
+                         pieces, esdf, floor))
+
+
 def _room_points(n: int, rng: np.random.Generator) -> np.ndarray:
     """[n, 3] points on the floor, four walls and two box tops, world frame, ~2 mm noise."""
     face = rng.integers(0, 7, n)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from datagen.dataset.finalize import dataset_stats, expected_reward, reward_normalization, split_counts
-from datagen.dataset.layout import FORMAT_VERSION, MANIFEST_PATH, SCENES_PATH, STATS_PATH, read_json, sha256_file
+from datagen.dataset.layout import FORMAT_VERSION, MANIFEST_PATH, SCENE_STORE_DIR, SCENES_PATH, STATS_PATH, read_json, sha256_file
 from datagen.dataset.manifest import check_manifest, major
 from datagen.dataset.mcap_writer import KNOWN_FOXGLOVE_SCHEMAS
 from datagen.dataset.reader import open_parquet, read_table, shard_files
@@ -135,7 +135,8 @@ def _rows(c: Check, root: Path, m: dict, shards: dict, box: dict) -> str:
 
 def split_problems(ids: dict, tasks: dict, scenes: dict) -> list[str]:
     """Disjointness: episode ids unique everywhere; evaluation tasks in no other split;
-    unseen scenes in no training or seen split; seen scenes are training scenes."""
+    unseen scenes in no training or seen split; real scenes in no other split; seen scenes
+    are training scenes."""
     out = []
     seen_ids: dict[str, str] = {}
     for split, eids in ids.items():
@@ -144,8 +145,8 @@ def split_problems(ids: dict, tasks: dict, scenes: dict) -> list[str]:
                 out.append(f"episode_id {e!r} appears in {seen_ids[e]} and {split}")
                 break
             seen_ids[e] = split
-    for ev in ("seen", "unseen"):
-        for other in ("il", "rl", "seen", "unseen"):
+    for ev in ("seen", "unseen", "real"):
+        for other in ("il", "rl", "seen", "unseen", "real"):
             if other != ev and tasks.get(ev) and tasks.get(other):
                 common = tasks[ev] & tasks[other]
                 if common:
@@ -155,6 +156,10 @@ def split_problems(ids: dict, tasks: dict, scenes: dict) -> list[str]:
         common = scenes["unseen"] & (train | scenes.get("seen", set()))
         if common:
             out.append(f"unseen scenes also used for training or seen evaluation: {sorted(common)[:3]}")
+    if scenes.get("real"):
+        common = scenes["real"] & (train | scenes.get("seen", set()) | scenes.get("unseen", set()))
+        if common:
+            out.append(f"real scenes also used in another split: {sorted(common)[:3]}")
     if scenes.get("seen") and train and scenes["seen"] - train:
         out.append(f"seen scenes not among the training scenes: {sorted(scenes['seen'] - train)[:3]}")
     return out
@@ -165,6 +170,33 @@ def _splits(c: Check, box: dict) -> str:
         raise DatagenError("rows could not be read")
     c.problems += split_problems(box["ids"], box["tasks"], box["scenes"])
     return ", ".join(f"{s} {len(v)}" for s, v in box["ids"].items())
+
+
+#: Files of one saved scene (``datagen.scenes.store``) and the scene kinds a real map can be.
+SCENE_FILES = ("scene.json", "pieces.npz", "esdf.npz", "floor.npz")
+REAL_KINDS = ("mesh", "pointcloud")
+
+
+def _scene_geometry(c: Check, root: Path, box: dict) -> str:
+    """Every scene a row names has its geometry in ``scenes/<id>/`` (what labels, metrics and
+    evaluation are recomputed on), and rows of ``real`` lie in imported scenes. Integrity of
+    the files is the checksum check's; this one says which scene is missing."""
+    if "scenes" not in box:
+        raise DatagenError("rows could not be read")
+    store = root / SCENE_STORE_DIR
+    used = sorted(set().union(*box["scenes"].values())) if box["scenes"] else []
+    for sid in used:
+        d = store / sid
+        missing = [f for f in SCENE_FILES if not (d / f).is_file()]
+        if missing:
+            c.problems.append(f"scene {sid!r} named by rows has no geometry: {SCENE_STORE_DIR}/{sid}/ lacks {', '.join(missing)}")
+            continue
+        desc = read_json(d / "scene.json")
+        if desc.get("id") != sid:
+            c.problems.append(f"{SCENE_STORE_DIR}/{sid}/scene.json describes scene {desc.get('id')!r}")
+        elif sid in box["scenes"].get("real", set()) and desc.get("kind") not in REAL_KINDS:
+            c.problems.append(f"real-split scene {sid!r} is of kind {desc.get('kind')!r}, not an imported map {list(REAL_KINDS)}")
+    return f"{len(used)} scenes"
 
 
 def _stats(c: Check, root: Path, m: dict, shards: dict) -> str:
@@ -233,6 +265,7 @@ def validate(root: str | Path) -> list[Check]:
     checks.append(_run("schema and shapes", _schema, root, m, shards))
     checks.append(_run("rows (finite, first waypoint, reward, enums)", _rows, root, m, shards, box))
     checks.append(_run("split disjointness", _splits, box))
+    checks.append(_run("scene geometry", _scene_geometry, root, box))
     if missing:
         checks.append(Check("statistics match the rows", [f"cannot recompute: {len(missing)} shards missing"]))
     else:

@@ -10,7 +10,7 @@ import pytest
 
 from datagen.dataset.manifest import robot_info_from_file
 from datagen.dataset.mcap_writer import SphereModel
-from datagen.dataset.synthetic import make_synthetic_rows, synthetic_scenes
+from datagen.dataset.synthetic import make_synthetic_rows, synthetic_scenes, write_synthetic_scene_store
 from datagen.dataset.writer import DatasetWriter, WriteOptions
 from planner.robot import load_robot
 
@@ -35,6 +35,7 @@ def write_dataset(root: Path, shards: list[dict[str, list[dict]]], config: dict 
     for k, rows in enumerate(shards):
         for split, r in rows.items():
             w.write_shard(split, k, r)
+    write_synthetic_scene_store(root, SCENES)
     return w.finalize()
 
 

@@ -60,6 +60,36 @@ def test_merge_refuses_the_same_tasks_twice(pair, tmp_path, capsys):
     assert not (tmp_path / "C").exists() and not list(tmp_path.glob(".C*"))
 
 
+def test_merge_keeps_the_scene_store(pair, tmp_path):
+    """Merged datasets carry scenes/ (training evaluate loads it; validate requires it)."""
+    base, _, _ = pair
+    merge([base / "A", base / "B"], tmp_path / "C")
+    for sid in ("room-000", "room-001", "unseen-000"):
+        for f in ("scene.json", "pieces.npz", "esdf.npz", "floor.npz"):
+            a, c = base / "A/scenes" / sid / f, tmp_path / "C/scenes" / sid / f
+            assert c.read_bytes() == a.read_bytes()
+    assert all(c.ok for c in validate(tmp_path / "C"))
+    from datagen.scenes.store import SceneStore
+
+    assert SceneStore(tmp_path / "C/scenes").load("room-001").collision_world() is not None
+
+
+def test_merge_refuses_other_geometry_under_one_id(pair, tmp_path):
+    import shutil
+
+    base, _, _ = pair
+    shutil.copytree(base / "B", tmp_path / "B")
+    (tmp_path / "B/scenes/room-000/floor.npz").write_bytes(b"other")
+    from datagen.dataset.layout import sha256_file, write_json
+
+    man = read_json(tmp_path / "B/manifest.json")  # a producer bug, not transport damage: checksums agree
+    man["files"]["scenes/room-000/floor.npz"] = {"sha256": sha256_file(tmp_path / "B/scenes/room-000/floor.npz"), "bytes": 5}
+    write_json(tmp_path / "B/manifest.json", man)
+    with pytest.raises(DatagenError, match="room-000.*differ"):
+        merge([base / "A", tmp_path / "B"], tmp_path / "C")
+    assert not (tmp_path / "C").exists() and not list(tmp_path.glob(".C*"))
+
+
 def test_merge_rejects_other_robot(pair, tmp_path):
     base, _, _ = pair
     import shutil

@@ -41,7 +41,7 @@ def test_good_dataset_passes(good_dataset, capsys):
     assert _failed(good_dataset) == {}
     assert main(["validate", str(good_dataset)]) == 0
     out = capsys.readouterr().out
-    assert "FAIL" not in out and out.count("PASS") == 7
+    assert "FAIL" not in out and out.count("PASS") == 8
 
 
 def test_flipped_byte(dataset_copy, capsys):
@@ -214,3 +214,26 @@ def test_manifest_off_schema_is_reported(dataset_copy, capsys):
 def test_validate_json_output(good_dataset, capsys):
     assert main(["validate", str(good_dataset), "--json"]) == 0
     assert all(c["ok"] for c in json.loads(capsys.readouterr().out))
+
+
+def test_missing_scene_geometry(dataset_copy):
+    """A row names a scene whose scenes/<id>/ is gone: evaluation could not score it."""
+    import shutil
+
+    shutil.rmtree(dataset_copy / "scenes" / "room-001")
+    m = read_json(dataset_copy / "manifest.json")  # the manifest agrees: only the geometry check can see it
+    m["files"] = {k: v for k, v in m["files"].items() if not k.startswith("scenes/room-001/")}
+    write_json(dataset_copy / "manifest.json", m)
+    probs = _failed(dataset_copy)
+    assert list(probs) == ["scene geometry"]
+    assert "'room-001' named by rows has no geometry" in probs["scene geometry"][0]
+
+
+def test_real_split_rules():
+    from datagen.dataset.validate import split_problems
+
+    ids = {"il": ["a"], "real": ["b"]}
+    tasks = {"il": {"t1"}, "real": {"t2"}}
+    assert split_problems(ids, tasks, {"il": {"s1"}, "real": {"r1"}}) == []
+    assert "real scenes also used" in split_problems(ids, tasks, {"il": {"s1"}, "real": {"s1"}})[0]
+    assert "tasks of real also in il" in split_problems(ids, {"il": {"t1"}, "real": {"t1"}}, {"il": {"s1"}, "real": {"r1"}})[0]
