@@ -2,6 +2,13 @@
 
 Run: ``PYTHONPATH=. python benchmarks/bench_scenes.py [--real ../shared/scenes]``; prints a
 Markdown table (the figures in benchmarks/results/scenes.md come from it).
+
+Real maps (issue 21): ``PYTHONPATH=. python benchmarks/bench_scenes.py --real-maps --tasks 30
+[--variants DIR]`` imports each shared file (and the real-like variants made by
+``datagen.scenes.variants`` into DIR) with a cold coacd cache, then samples ``--tasks``
+tasks per scene and plans them with the expert; per scene it prints import wall and CPU
+time, regions, free floor and the expert's high-quality rate (converged and labelled high
+by the exact fcl check, over the sampled tasks).
 """
 
 from __future__ import annotations
@@ -26,10 +33,103 @@ def _best(fn, repeat: int = 3) -> float:
     return best
 
 
+def make_variants(real: Path, out: Path) -> list[Path]:
+    """The real-like cases of ../shared/scenes/README.md: two fused reconstructions, two LiDAR maps."""
+    from datagen.scenes.variants import fused_room, lidar_map
+
+    out.mkdir(parents=True, exist_ok=True)
+    vis = real / "aws_small_house_visual.glb"
+    made = [fused_room(vis, out / "fused_living_room.ply", crop_xy=(-2.5, -5.7, 4.8, 1.0), yaw_deg=-60, offset=(0.2, 0.3, -0.8)),
+            fused_room(vis, out / "fused_house.ply", yaw_deg=25, offset=(1.5, -0.7, -1.2)),
+            lidar_map(vis, out / "lidar_living_path.pcd", [(0.5, -2.8, 0.9), (1.2, -2.0, 0.9), (2.0, -1.2, 0.9), (3.0, -1.0, 0.9),
+                                                           (3.2, 0.0, 0.9)], azimuths=720),
+            lidar_map(vis, out / "lidar_kitchen_16beam.pcd", [(6.5, -1.8, 1.1), (7.5, -0.5, 1.1)], tilt_deg=(-3, 2), yaw_deg=-100,
+                      noise_m=0.03, beams=16, seed=1)]
+    return made
+
+
+def plan_tasks(path: str, tasks: int, seed: int) -> dict:
+    """Import ``path`` (cold coacd cache) and plan ``tasks`` sampled tasks with the expert."""
+    import resource
+
+    from datagen.scenes.importers import import_any
+    from planner.config import PlannerConfig
+    from planner.expert import ExpertPlanner
+    from planner.quality import Checker, label
+    from planner.robot import load_robot
+    from planner.tasks import Rejections, TaskConfig
+
+    tmp = tempfile.mkdtemp()
+    os.environ["RLMM_CACHE_DIR"] = tmp
+    try:
+        t0, c0 = time.perf_counter(), time.process_time()
+        ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        scene = import_any(Path(path))
+        ch1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0 + (ch1.ru_utime - ch0.ru_utime)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    robot = load_robot()
+    planner = ExpertPlanner(robot, PlannerConfig(), TaskConfig())
+    checker = Checker(robot, scene.collision_world())
+    sampled = high = 0
+    defects: dict[str, int] = {}
+    t_plan = 0.0
+    for i in range(tasks * 3):
+        if sampled >= tasks:
+            break
+        ss = np.random.SeedSequence(seed, spawn_key=(i,))
+        a, b = ss.spawn(2)
+        task = planner.make_task(scene, np.random.default_rng(a), f"t{i}", i, Rejections())
+        if task is None:
+            continue
+        sampled += 1
+        t = time.perf_counter()
+        plan = planner.plan(scene, task, "converged", np.random.default_rng(b))
+        from datagen.generate.rows import make_chunk
+
+        _, stored = make_chunk(plan, task, 50, 10, 0.05)
+        lab = label(robot, scene.collision_world(), stored, task, bool(plan.success), checker=checker)
+        t_plan += time.perf_counter() - t
+        ok = lab.quality == "high" and plan.mode == "converged"
+        high += ok
+        for d in (lab.defects if not ok else ()):
+            defects[str(d)] = defects.get(str(d), 0) + 1
+    return {"file": Path(path).name, "scene": scene.id, "mode": scene.params.get("mode", scene.params["importer"]),
+            "import_s": wall, "import_cpu_s": cpu, "regions": len(scene.regions), "free_floor_m2": scene.floor.free_area_m2(),
+            "tasks": sampled, "high": high, "plan_s": t_plan, "defects": defects}
+
+
+def real_maps(args) -> None:
+    files = [args.real / f for f in ("aws_small_house_visual.glb", "aws_small_house_collision.glb", "pcl_room_scan1.pcd")]
+    if args.variants:
+        files += make_variants(args.real, args.variants)
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=args.jobs) as ex:
+        res = list(ex.map(plan_tasks, [str(f) for f in files], [args.tasks] * len(files), [args.seed] * len(files)))
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; load {os.getloadavg()[0]:.1f} at the end\n")
+    print("| map | imported as | import wall / CPU (cold cache) | regions | free floor | expert high quality | plan time/task | failures |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in res:
+        fails = ", ".join(f"{k} {v}" for k, v in sorted(r["defects"].items())) or "-"
+        print(f"| `{r['file']}` | {r['mode']} | {r['import_s']:.1f} s / {r['import_cpu_s']:.1f} s | {r['regions']} | "
+              f"{r['free_floor_m2']:.1f} m^2 | {r['high']} / {r['tasks']} ({r['high'] / max(r['tasks'], 1):.0%}) | "
+              f"{r['plan_s'] / max(r['tasks'], 1):.2f} s | {fails} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--real", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "scenes")
+    ap.add_argument("--real-maps", action="store_true", help="only the real-map table (import + expert high-quality rate)")
+    ap.add_argument("--tasks", type=int, default=30, help="tasks per real map")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--jobs", type=int, default=2, help="maps benchmarked in parallel")
+    ap.add_argument("--variants", type=Path, default=None, help="make the real-like variants here and benchmark them too")
     args = ap.parse_args()
+    if args.real_maps:
+        real_maps(args)
+        return
     from datagen.scenes import generate
     from planner.robot import load_robot
     from planner.world.collision import RobotCollisionModel

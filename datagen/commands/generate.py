@@ -32,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep-work", action="store_true", help="keep the work directory after the dataset is finished")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--report", type=Path, default=None, help="write the run report (JSON) here")
+    p.add_argument("--real", nargs="+", default=None, metavar="FILE",
+                   help="imported real maps (meshes or point clouds) for the real evaluation split, "
+                        "10 tasks per map by default (replaces the pipeline's [real] files)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -44,12 +47,15 @@ def run(args: argparse.Namespace) -> int:
             raise DatagenError(f"--{name.replace('_', '-')} must be >= 0, got {v}")
     pipe = load_pipeline(args.config).with_overrides(
         scenes=args.scenes, unseen_scenes=args.unseen_scenes, suboptimal_ratio=args.suboptimal_ratio, scale=args.scale,
-        seed=args.seed, workers=args.workers, executor=args.executor, task_timeout_s=args.task_timeout)
+        seed=args.seed, workers=args.workers, executor=args.executor, task_timeout_s=args.task_timeout).with_real(args.real)
+    pipe.real.sources()  # a missing map: one line now, not after the procedural scenes
     out = args.out or Path("datasets") / pipe.name
-    totals = pipe.generate.totals()
-    print(f"generate {pipe.name}: {pipe.generate.scenes} train + {pipe.generate.n_unseen_scenes} unseen scenes; "
+    n_real = len(pipe.real.files)
+    totals = pipe.generate.totals(n_real)
+    print(f"generate {pipe.name}: {pipe.generate.scenes} train + {pipe.generate.n_unseen_scenes} unseen scenes"
+          + (f" + {n_real} real maps" if n_real else "") + "; "
           f"il {totals['il']}, rl {totals['rl_high']} high + {totals['rl_sub']} suboptimal, seen {totals['seen']}, "
-          f"unseen {totals['unseen']} -> {out}")
+          f"unseen {totals['unseen']}" + (f", real {totals['real']}" if n_real else "") + f" -> {out}")
     rep = generate(pipe, out, work_dir=args.work_dir, ray_address=args.ray_address, progress=not args.no_progress,
                    keep_work=args.keep_work)
     if args.report:

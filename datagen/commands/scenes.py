@@ -26,6 +26,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", choices=["m", "cm", "mm"], default="m", help="units of the imported file")
     p.add_argument("--up", choices=["z", "y"], default="z", help="up axis of the imported file")
     p.add_argument("--name", help="name of the imported scene (default: file stem)")
+    p.add_argument("--reconstruction", choices=["auto", "yes", "no"], default="auto",
+                   help="mesh is one fused room surface (kept as exact triangles, never decomposed); auto: detect")
+    p.add_argument("--crop-radius", type=float, default=None, help="point clouds: keep points within this xy radius of the scanner (m; 0: all; default 5)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-png", action="store_true", help="skip the top-down PNGs")
 
 
@@ -41,7 +45,9 @@ def run(args: argparse.Namespace) -> int:
         from datagen.scenes.config import ImportConfig
         from datagen.scenes.importers import import_any
 
-        scenes_iter = iter([import_any(args.import_path, ImportConfig(units=args.units, up=args.up), args.name)])
+        extra = {} if args.crop_radius is None else {"crop_radius_m": args.crop_radius}
+        cfg = ImportConfig(units=args.units, up=args.up, reconstruction=args.reconstruction, **extra)
+        scenes_iter = iter([import_any(args.import_path, cfg, args.name, progress=not args.no_progress)])
         total = 1
     else:
         from datagen.scenes.procedural import generate

@@ -2,8 +2,9 @@
 
 A pipeline file (``pipelines/tiny.toml``, ``pipelines/paper.toml``) has a ``[generate]``
 table (this module), an optional ``[planner]`` table (``planner.config.PlannerConfig``),
-an optional ``[tasks]`` table (``planner.tasks.TaskConfig``) and an optional ``[scenes]``
-table (``datagen.scenes.config.ProceduralConfig``). Unknown keys anywhere fail at load
+an optional ``[tasks]`` table (``planner.tasks.TaskConfig``), an optional ``[scenes]``
+table (``datagen.scenes.config.ProceduralConfig``) and an optional ``[real]`` table
+(``RealConfig``: imported maps for the ``real`` split, 10 tasks per map by default). Unknown keys anywhere fail at load
 with the key named: a typo must not silently fall back to a default.
 
 Sizes are per scene, at the paper's proportions (Appendix B, Table "Dataset composition"):
@@ -15,6 +16,7 @@ training scene and 30 ``unseen`` tasks per unseen scene give 9,000 / 7,500 / 900
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -26,8 +28,8 @@ from datagen.resources import named_toml, resource_dir
 
 PIPELINES_DIR = resource_dir("pipelines")
 #: Candidate-task streams and the split each feeds. ``rl_sub`` are relaxed-mode plans.
-STREAMS = ("il", "rl_high", "rl_sub", "seen", "unseen")
-STREAM_SPLIT = {"il": "il", "rl_high": "rl", "rl_sub": "rl", "seen": "seen", "unseen": "unseen"}
+STREAMS = ("il", "rl_high", "rl_sub", "seen", "unseen", "real")  # append only: the index is in every task seed
+STREAM_SPLIT = {"il": "il", "rl_high": "rl", "rl_sub": "rl", "seen": "seen", "unseen": "unseen", "real": "real"}
 EXECUTORS = ("pool", "ray")
 
 
@@ -44,6 +46,7 @@ class PerScene:
     rl: int = 250  # high quality; suboptimal ones come from suboptimal_ratio
     seen: int = 30
     unseen: int = 30
+    real: int = 10  # per imported real map (the paper: 10 trials in each of 10 maps)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -122,16 +125,16 @@ class GenerateConfig:
     def quota(self, stream: str) -> int:
         """Trajectories of ``stream`` per scene after ``scale`` (0 stays 0, else >= 1)."""
         ps = self.per_scene
-        base = {"il": ps.il, "rl_high": ps.rl, "seen": ps.seen, "unseen": ps.unseen}
+        base = {"il": ps.il, "rl_high": ps.rl, "seen": ps.seen, "unseen": ps.unseen, "real": ps.real}
         if stream == "rl_sub":
             return _scaled(self.quota("rl_high") * self.suboptimal_ratio, 1.0)
         return _scaled(base[stream], self.scale)
 
-    def totals(self) -> dict[str, int]:
-        """Expected rows per stream over all scenes."""
+    def totals(self, real_maps: int = 0) -> dict[str, int]:
+        """Expected rows per stream over all scenes (``real_maps`` imported maps)."""
         out = {}
         for s in STREAMS:
-            n_sc = self.n_unseen_scenes if s == "unseen" else self.scenes
+            n_sc = self.n_unseen_scenes if s == "unseen" else real_maps if s == "real" else self.scenes
             out[s] = self.quota(s) * n_sc
         return out
 
@@ -164,14 +167,68 @@ def _strict(cls, data: Any, where: str):
 
 
 @dataclass(frozen=True)
+class RealConfig:
+    """The ``[real]`` table: imported real maps for the ``real`` evaluation split.
+
+    ``files``: meshes or point-cloud maps (``datagen scenes --import`` formats), relative
+    paths resolved against the pipeline file's folder (``--real`` on the command line:
+    against the working directory); ``[real.import]``: ``ImportConfig`` keys. Scenes are
+    identified by content (sha256), so moving a file does not change the dataset."""
+
+    files: tuple[str, ...] = ()
+    import_config: dict[str, Any] = field(default_factory=dict)
+
+    def scene_import_config(self):
+        from datagen.scenes.config import ImportConfig
+
+        return ImportConfig.from_dict(self.import_config)
+
+    def sources(self) -> list[dict[str, str]]:
+        """``{"path", "name", "sha256"}`` per file; a missing file is a one-line error."""
+        out = []
+        for f in self.files:
+            p = Path(f)
+            if not p.is_file():
+                raise DatagenError(f"real map {f}: no such file")
+            st = p.stat()
+            out.append({"path": str(p), "name": p.name, "sha256": _sha256_cached(str(p.resolve()), st.st_size, st.st_mtime_ns)})
+        return out
+
+
+@functools.lru_cache(maxsize=64)
+def _sha256_cached(path: str, size: int, mtime_ns: int) -> str:
+    """sha256 of a real map, once per file version (``identity()`` is asked per work unit)."""
+    from datagen.dataset.layout import sha256_file
+
+    return sha256_file(Path(path))
+
+
+def _real_table(data: Any, base: Path | None) -> RealConfig:
+    if not isinstance(data, dict):
+        raise DatagenError(f"[real] must be a table, got {type(data).__name__}")
+    unknown = sorted(set(data) - {"files", "import"})
+    if unknown:
+        raise DatagenError(f"[real] has unknown key(s) {unknown}; known: ['files', 'import']")
+    files = data.get("files", [])
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        raise DatagenError(f"real.files must be a list of paths, got {files!r}")
+    resolved = tuple(str(Path(f) if Path(f).is_absolute() or base is None else base / f) for f in files)
+    imp = data.get("import", {})
+    if not isinstance(imp, dict):
+        raise DatagenError("[real.import] must be a table")
+    return RealConfig(resolved, imp)
+
+
+@dataclass(frozen=True)
 class Pipeline:
-    """A whole pipeline file: generate settings plus the planner, task and scene tables."""
+    """A whole pipeline file: generate settings plus the planner, task, scene and real-map tables."""
 
     name: str
     generate: GenerateConfig
     planner: dict[str, Any]  # raw [planner] table (checked by planner.config.from_dict)
     tasks: dict[str, Any]
     scenes: dict[str, Any]
+    real: RealConfig = field(default_factory=RealConfig)
 
     def planner_config(self):
         from planner.config import PlannerConfig, from_dict
@@ -191,8 +248,12 @@ class Pipeline:
 
     def check(self) -> "Pipeline":
         """Build every sub-config once so a bad key fails before any work starts."""
-        self.planner_config(), self.task_config(), self.scene_config()
+        self.planner_config(), self.task_config(), self.scene_config(), self.real.scene_import_config()
         return self
+
+    def with_real(self, files: list[str] | None) -> "Pipeline":
+        """Replace the real maps (``--real FILE...``; None = keep the pipeline's)."""
+        return self if files is None else replace(self, real=replace(self.real, files=tuple(str(f) for f in files)))
 
     def with_overrides(self, **kw: Any) -> "Pipeline":
         """Apply CLI overrides (None = keep) to the ``[generate]`` table, re-checked."""
@@ -205,8 +266,14 @@ class Pipeline:
         g = self.generate.to_dict()
         for k in ("workers", "executor"):
             g.pop(k)
-        return {"pipeline": self.name, "generate": g, "planner": self.planner_config().to_dict(),
-                "tasks": asdict(self.task_config()), "scenes": self.scene_config().to_dict()}
+        out = {"pipeline": self.name, "generate": g, "planner": self.planner_config().to_dict(),
+               "tasks": asdict(self.task_config()), "scenes": self.scene_config().to_dict()}
+        if self.real.files:  # by content: the same maps anywhere give the same identity
+            out["real"] = {"maps": [{"name": s["name"], "sha256": s["sha256"]} for s in self.real.sources()],
+                           "import": self.real.scene_import_config().to_dict()}
+        else:
+            g["per_scene"].pop("real")  # datasets without real maps keep their identity
+        return out
 
 
 def load_pipeline(path_or_name: str | Path) -> Pipeline:
@@ -219,8 +286,9 @@ def load_pipeline(path_or_name: str | Path) -> Pipeline:
         raise DatagenError(f"no pipeline file {p} (pipelines here: {have})") from None
     except tomllib.TOMLDecodeError as e:
         raise DatagenError(f"{p}: not valid TOML: {e}") from None
-    unknown = sorted(set(data) - {"generate", "planner", "tasks", "scenes"})
+    unknown = sorted(set(data) - {"generate", "planner", "tasks", "scenes", "real"})
     if unknown:
-        raise DatagenError(f"{p}: unknown table(s) {unknown}; known: ['generate', 'planner', 'scenes', 'tasks']")
+        raise DatagenError(f"{p}: unknown table(s) {unknown}; known: ['generate', 'planner', 'real', 'scenes', 'tasks']")
     gen = _strict(GenerateConfig, data.get("generate", {}), "generate")
-    return Pipeline(p.stem, gen, data.get("planner", {}), data.get("tasks", {}), data.get("scenes", {})).check()
+    real = _real_table(data.get("real", {}), p.parent)
+    return Pipeline(p.stem, gen, data.get("planner", {}), data.get("tasks", {}), data.get("scenes", {}), real).check()

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from datagen.dataset.layout import MANIFEST_PATH, atomic_path, read_json, write_json
+from datagen.dataset.layout import MANIFEST_PATH, SPLITS, atomic_path, read_json, write_json
 from datagen.errors import DatagenError
 from datagen.generate.config import STREAM_SPLIT, STREAMS, Pipeline
 from datagen.generate.executors import make_executor, n_workers
@@ -97,8 +97,10 @@ def _scene_entry(scene) -> dict:
             "triangles": tris, "info_json": json.dumps(info, sort_keys=True)}
 
 
-def make_scenes(pipeline: Pipeline, work: Path, timer: dict) -> tuple[list[SceneRef], list[SceneRef], list[dict]]:
-    """Generate (or find) the train and unseen scenes; returns refs and table entries."""
+def make_scenes(pipeline: Pipeline, work: Path, timer: dict) -> tuple[list[SceneRef], list[SceneRef], list[dict], list[SceneRef]]:
+    """Generate (or find) the train and unseen scenes and import the real maps
+    (``real.py``); returns train, unseen refs, table entries and real refs."""
+    from datagen.generate.real import import_real_scenes, table_order
     from datagen.scenes.procedural import generate as gen_scene
     from datagen.scenes.store import SceneStore, scene_seeds
 
@@ -118,12 +120,14 @@ def make_scenes(pipeline: Pipeline, work: Path, timer: dict) -> tuple[list[Scene
                 table[key] = _scene_entry(scene)
                 write_json(table_path, table)
             refs[kind].append(SceneRef(i, table[key]["scene_id"], seed, kind))
+    refs["real"] = import_real_scenes(pipeline, store, table, table_path, _scene_entry)
     ids = [r.scene_id for rs in refs.values() for r in rs]
     if len(set(ids)) != len(ids):
         raise DatagenError(f"scene ids collide: {sorted(k for k, n in Counter(ids).items() if n > 1)}")
     timer["scenes"] += time.perf_counter() - t0
-    used = {str(r.seed) for rs in refs.values() for r in rs}
-    return refs["train"], refs["unseen"], [table[k] for k in sorted(table, key=int) if k in used]
+    used = {str(r.seed) for k, rs in refs.items() if k != "real" for r in rs}
+    used |= {k for k, e in table.items() if e["scene_id"] in {r.scene_id for r in refs["real"]}}
+    return refs["train"], refs["unseen"], [table[k] for k in sorted(table, key=table_order) if k in used], refs["real"]
 
 
 # ----------------------------------------------------------------------------- the run
@@ -259,13 +263,15 @@ def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Pa
                                                         {st.scene.scene_id for st in streams if st.scene.kind == "train"}],
              "unseen_scene_seeds": [e["seed"] for e in scene_entries if e["scene_id"] in
                                     {st.scene.scene_id for st in streams if st.scene.kind == "unseen"}],
+             "real_scenes": [{"scene_id": e["scene_id"], "source": e["source"], "sha256": e["sha256"]}
+                             for e in scene_entries if "sha256" in e],
              "task_seed_rule": "numpy SeedSequence(run_seed, spawn_key=(stream index in "
                                f"{list(STREAMS)}, scene index in its set, candidate index)); spawn(3) -> task, plan, observation"}
     writer = DatasetWriter(out, pipeline.identity(), robot_info_from_file(robot_file()), scene_entries, dims={"H": g.horizon},
                            seeds=seeds, spheres=SphereModel.from_robot(robot),
                            options=WriteOptions(max_shard_rows=max(g.rows_per_shard, 64), row_group_rows=min(64, g.rows_per_shard),
                                                 write_mcap=g.write_mcap))
-    for split in ("il", "rl", "seen", "unseen"):
+    for split in SPLITS:
         n = 0
         for k, table in enumerate(_shard_tables(pipeline, streams, work, split)):
             have = (out / parquet_path(split, k)).exists() and (not g.write_mcap or (out / mcap_path(split, k)).exists())
@@ -315,8 +321,8 @@ def generate(pipeline: Pipeline, out: str | Path, *, work_dir: str | Path | None
             raise DatagenError(f"{out} exists and is not a dataset of this run; use a new output directory")
         work.mkdir(parents=True, exist_ok=True)
         write_json(work / RUN_JSON, ident)
-    train, unseen, entries = make_scenes(pipeline, work, report.stage_s)
-    streams = make_streams(g, train, unseen)
+    train, unseen, entries, real = make_scenes(pipeline, work, report.stage_s)
+    streams = make_streams(g, train, unseen, real)
     report.quotas = {s: sum(st.quota for st in streams if st.stream == s) for s in STREAMS}
     report.units_reused = _scan(streams, work)
     run_units(pipeline, streams, work, report, executor=g.executor, workers=report.workers, ray_address=ray_address,

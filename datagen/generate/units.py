@@ -35,7 +35,7 @@ class SceneRef:
     index: int  # position in its set (train or unseen)
     scene_id: str
     seed: int
-    kind: str  # "train" | "unseen"
+    kind: str  # "train" | "unseen" | "real" (an imported map: seed -1, never regenerated)
 
 
 @dataclass(frozen=True)
@@ -150,11 +150,13 @@ def stream_batch_size(cfg: GenerateConfig, quota: int) -> int:
     return max(1, min(cfg.batch_size, math.ceil(quota / cfg.expected_yield)))
 
 
-def make_streams(cfg: GenerateConfig, train: list[SceneRef], unseen: list[SceneRef]) -> list[StreamState]:
-    """Every (stream, scene) with a non-zero quota, in a fixed order."""
+def make_streams(cfg: GenerateConfig, train: list[SceneRef], unseen: list[SceneRef],
+                 real: list[SceneRef] = ()) -> list[StreamState]:
+    """Every (stream, scene) with a non-zero quota, in a fixed order; the ``real`` stream
+    runs in the imported maps only, so real scenes never reach a training split."""
     out = []
     for stream in STREAMS:
-        for sc in unseen if stream == "unseen" else train:
+        for sc in unseen if stream == "unseen" else real if stream == "real" else train:
             q = cfg.quota(stream)
             if q > 0:
                 out.append(StreamState(stream, sc, q, cfg.max_candidates(stream), stream_batch_size(cfg, q)))

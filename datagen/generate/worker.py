@@ -72,6 +72,10 @@ class WorkerContext:
             store = SceneStore(self.scene_store) if self.scene_store else None
             if store is not None and ref.scene_id in store:
                 sc = store.load(ref.scene_id)
+            elif ref.kind == "real":  # an imported map has no seed to regenerate it from
+                from datagen.errors import DatagenError
+
+                raise DatagenError(f"real scene {ref.scene_id!r} is not in the scene store {self.scene_store}")
             else:
                 from datagen.scenes.procedural import generate
 

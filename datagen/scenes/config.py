@@ -114,12 +114,33 @@ class ImportConfig(_Config):
     # coacd: concavity threshold and a cap on the pieces of one connected component
     coacd_threshold: float = 0.08
     coacd_max_pieces: int = 24
+    # object components smaller than this (bounding-box diagonal, m) are kept as their convex
+    # hull without coacd: a vase, a handle, a seasoning box (the hull errs by less than their size)
+    small_object_m: float = 0.35
+    # a whole-room reconstruction (one surface for floor, walls and furniture) is kept as its
+    # exact triangles, never decomposed: "auto" detects it (one node holding most faces and
+    # spanning the room), "yes" / "no" force it
+    reconstruction: str = "auto"
     # a component is kept as its convex hull when it fills this fraction of the hull
     convex_fill: float = 0.9
-    # point clouds: crop radius around the scanner, floor and ceiling bands
+    # point clouds: crop radius around the scanner (0: no crop), floor and ceiling bands
+    # (floor_drop_m is the least floor band; a noisy floor widens it to 3x its residual)
     crop_radius_m: float = 5.0
     floor_drop_m: float = 0.05
     ceiling_m: float = 2.0
+    # floor search (RANSAC over near-horizontal planes, levelling.py)
+    max_tilt_deg: float = 20.0
+    floor_inlier_m: float = 0.03
+    # statistical outlier removal of clouds: drop points whose mean distance to their k
+    # neighbours exceeds the mean by outlier_std standard deviations (0: off)
+    outlier_neighbours: int = 8
+    outlier_std: float = 2.5
+    # free floor: close scan-line gaps up to this wide; a voxel of a cloud is occupied when
+    # this many points (after outlier removal) fall in it (mesh surface samples: one)
+    floor_gap_m: float = 0.25
+    min_voxel_points: int = 2
+    # reconstructions: surface sample spacing (m) for the ESDF, floor plan and observations
+    surface_sample_m: float = 0.025
     # point-cloud observation points are voxel-downsampled to this size
     points_voxel_m: float = 0.02
     # region categories kept for task sampling (mesh node names map onto categories)
@@ -131,7 +152,14 @@ class ImportConfig(_Config):
         _check(self.up in ("z", "y"), f"up must be 'z' or 'y', got {self.up!r}")
         _check(0 < self.coacd_threshold <= 1, f"coacd_threshold must be in (0, 1], got {self.coacd_threshold}")
         _check(self.coacd_max_pieces >= 1, "coacd_max_pieces must be >= 1")
-        _check(self.crop_radius_m > 0 and self.ceiling_m > self.floor_drop_m >= 0, "need crop_radius_m > 0 and ceiling_m > floor_drop_m >= 0")
+        _check(self.crop_radius_m >= 0 and self.ceiling_m > self.floor_drop_m >= 0, "need crop_radius_m >= 0 and ceiling_m > floor_drop_m >= 0")
+        _check(self.reconstruction in ("auto", "yes", "no"), f"reconstruction must be 'auto', 'yes' or 'no', got {self.reconstruction!r}")
+        _check(0 < self.max_tilt_deg <= 60, f"max_tilt_deg must be in (0, 60], got {self.max_tilt_deg}")
+        _check(0 < self.floor_inlier_m <= 0.2, f"floor_inlier_m must be in (0, 0.2], got {self.floor_inlier_m}")
+        _check(self.outlier_neighbours >= 2 and self.outlier_std >= 0, "need outlier_neighbours >= 2 and outlier_std >= 0")
+        _check(self.floor_gap_m >= 0 and self.min_voxel_points >= 1, "need floor_gap_m >= 0 and min_voxel_points >= 1")
+        _check(0.002 <= self.surface_sample_m <= 0.1, f"surface_sample_m must be in [0.002, 0.1], got {self.surface_sample_m}")
+        _check(self.small_object_m >= 0, "small_object_m must be >= 0")
         if isinstance(self.grid, dict):
             object.__setattr__(self, "grid", GridConfig.from_dict(self.grid))
 

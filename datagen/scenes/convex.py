@@ -152,37 +152,144 @@ class DecompositionStats:
     pieces: int = 0
 
 
-def convex_pieces_of(mesh, params: CoacdParams, convex_fill: float, stats: DecompositionStats, use_cache: bool = True):
+def convex_pieces_of(mesh, params: CoacdParams, convex_fill: float, stats: DecompositionStats, use_cache: bool = True,
+                     small_m: float = 0.0):
     """Convex pieces of one world-frame mesh node -> list of (vertices, faces)."""
+    plan = plan_pieces(mesh, convex_fill, stats, small_m)
+    return assemble_pieces([plan], params, stats, use_cache)[0]
+
+
+def plan_pieces(mesh, convex_fill: float, stats: DecompositionStats, small_m: float = 0.0) -> list:
+    """Per connected component of one node: its hull ``("hull", (v, f))`` or a coacd job
+    ``("coacd", (v, f))``. Components whose bounding-box diagonal is below ``small_m`` are
+    kept as their hull: coacd's time grows with faces, not size, and a detailed 8 cm vase
+    cost 26 s for pieces no planner could tell from its hull."""
     m = mesh.copy()
     m.merge_vertices()
-    out = []
+    out: list = []
     for comp in m.split(only_watertight=False):
         stats.components += 1
         if len(comp.faces) == 0:
             continue
-        if is_convex(comp) or _fills_hull(comp, convex_fill):
+        small = float(np.linalg.norm(np.ptp(comp.vertices, axis=0))) < small_m
+        if small or is_convex(comp) or _fills_hull(comp, convex_fill) or _solid_panel(comp, convex_fill):
             h = _hull(comp.vertices)
             if h is not None:
-                out.append(h)
+                out.append(("hull", h))
                 stats.convex += 1
             continue
         stats.decomposed += 1
-        key = _key(comp.vertices, comp.faces, params)
-        stats.cache_hits += int(use_cache and (cache_dir() / key[:2] / f"{key}.npz").exists())
-        out.extend(decompose(comp.vertices, comp.faces, params, use_cache))
-    stats.pieces += len(out)
+        out.append(("coacd", (np.asarray(comp.vertices, np.float64), np.asarray(comp.faces, np.int64))))
     return out
 
 
-def _fills_hull(comp, fill: float) -> bool:
-    """A closed component filling ``fill`` of its hull's volume is kept as the hull."""
-    if not comp.is_watertight:
+def _decompose_job(args):
+    v, f, params, use_cache = args
+    return decompose(v, f, params, use_cache)
+
+
+def assemble_pieces(plans: list[list], params: CoacdParams, stats: DecompositionStats, use_cache: bool = True,
+                    workers: int = 1, progress: bool = False) -> list[list]:
+    """Run the coacd jobs of ``plans`` (cache first, then ``workers`` processes: coacd is
+    single-threaded and deterministic per component, so the pieces do not depend on the
+    number of workers) -> per plan, its pieces in plan order."""
+    jobs = [(i, k, v, f) for i, plan in enumerate(plans) for k, (kind, (v, f)) in enumerate(plan) if kind == "coacd"]
+    results: dict[tuple[int, int], list] = {}
+    todo = []
+    for i, k, v, f in jobs:
+        key = _key(v, f, params)
+        if use_cache and (cache_dir() / key[:2] / f"{key}.npz").exists():
+            stats.cache_hits += 1
+            results[(i, k)] = decompose(v, f, params, use_cache)
+        else:
+            todo.append((i, k, v, f))
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc="coacd", unit="part", leave=False, disable=None)
+    if workers > 1 and len(todo) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as ex:
+            futs = {ex.submit(_decompose_job, (v, f, params, use_cache)): (i, k) for i, k, v, f in todo}
+            from concurrent.futures import as_completed
+
+            for fut in as_completed(futs):
+                results[futs[fut]] = fut.result()
+                if bar is not None:
+                    bar.update(1)
+    else:
+        for i, k, v, f in todo:
+            results[(i, k)] = decompose(v, f, params, use_cache)
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    out = []
+    for i, plan in enumerate(plans):
+        pieces = []
+        for k, (kind, data) in enumerate(plan):
+            pieces.extend([data] if kind == "hull" else results[(i, k)])
+        stats.pieces += len(pieces)
+        out.append(pieces)
+    return out
+
+
+PANEL_M = 0.06  # thinner than this (m) across its thinnest axis, a component is a panel
+
+
+def _solid_panel(comp, fill: float) -> bool:
+    """A thin component (a cabinet side, a door leaf, a picture) whose outline fills
+    ``fill`` of its hull's outline in its own plane: its hull errs by less than its
+    thickness. A door *frame* is thin too but its outline is a ring, so it is decomposed
+    (its hull would close the doorway)."""
+    v = np.asarray(comp.vertices, dtype=np.float64)
+    c = v.mean(0)
+    _, s, Vt = np.linalg.svd(v - c, full_matrices=False)
+    uvw = (v - c) @ Vt.T
+    if len(s) < 3 or np.ptp(uvw[:, 2]) >= PANEL_M:
         return False
+    uv = uvw[:, :2]
+    size = np.ptp(uv, axis=0)
+    pitch = max(float(size.max()) / 64, 1e-4)
+    lo = uv.min(0) - pitch
+    shape = tuple(np.ceil((size + 2 * pitch) / pitch).astype(int) + 1)
+    from scipy.spatial import ConvexHull
+
+    from .voxelize import rasterize_triangles_2d
+
+    tri = uv[np.asarray(comp.faces)]
+    area = rasterize_triangles_2d(tri, lo, pitch, shape).sum()
+    try:
+        h = ConvexHull(uv)
+    except Exception:  # noqa: BLE001 - degenerate outline: a line
+        return True
+    hv = uv[h.vertices]
+    fan = np.stack([np.repeat(hv[:1], len(hv) - 2, 0), hv[1:-1], hv[2:]], axis=1)
+    hull_area = rasterize_triangles_2d(fan, lo, pitch, shape).sum()
+    return hull_area > 0 and area / hull_area >= fill
+
+
+def _fills_hull(comp, fill: float) -> bool:
+    """A component filling ``fill`` of its hull's volume is kept as the hull. Closed
+    components are measured exactly; open ones (most visual models: a cabinet's side panel
+    is five faces of a box) by their filled voxelization at 1/40 of their size, which
+    overestimates by about one voxel layer, so only near-convex parts pass."""
     h = _hull(comp.vertices)
     if h is None:
         return True
     import trimesh
 
     hv = trimesh.Trimesh(*h).volume
-    return hv > 0 and abs(comp.volume) / hv >= fill
+    if hv <= 0:
+        return True
+    if comp.is_watertight:
+        return abs(comp.volume) / hv >= fill
+    pitch = max(float(np.linalg.norm(np.ptp(comp.vertices, axis=0))) / 40, 0.005)
+    try:
+        vol = float(comp.voxelized(pitch).fill().volume)
+    except Exception:  # noqa: BLE001 - a mesh trimesh cannot voxelize is decomposed
+        return False
+    return vol / hv >= fill

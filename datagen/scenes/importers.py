@@ -19,25 +19,29 @@ vertical run of occupied voxels.
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
 import numpy as np
 
 from datagen.errors import DatagenError
-from planner.world.esdf import ESDF, signed_distance_from_occupancy
 from planner.world.floor import FloorGrid
 
 from .config import UNIT_SCALE, ImportConfig
-from .convex import CoacdParams, DecompositionStats, convex_pieces_of
+from .convex import CoacdParams, DecompositionStats, assemble_pieces, plan_pieces
 from .pcd import read_points
 from .pieces import PieceBuilder
+from .levelling import find_floor
 from .regions import category_for_name, detect_regions, keep_reachable
-from .scene import Furniture, Scene, build_grids, grid_frame
+from .scene import Furniture, Scene, build_grids
+from .surface import build_surface_grids, voxel_first
+from .voxelize import rasterize_triangles_2d
 
 MESH_SUFFIXES = {".obj", ".glb", ".gltf", ".ply", ".stl", ".off", ".dae"}
 POINT_SUFFIXES = {".pcd", ".ply", ".xyz"}
 MIN_EXTENT_M = 1.0
+MIN_FREE_FLOOR_M2 = 1.0  # less than this for the base: not a room the robot can work in
 
 
 def scene_name(path: Path, name: str | None) -> str:
@@ -103,28 +107,8 @@ def _is_floor(name: str, mesh, cfg: ImportConfig) -> bool:
     return any(k in low for k in cfg.floor_names) or (hi[2] - lo[2] < cfg.floor_slab_m and hi[2] < cfg.floor_slab_m)
 
 
-def _rasterize_triangles(tris_xy: np.ndarray, origin: np.ndarray, res: float, shape: tuple[int, int]) -> np.ndarray:
-    """Cells whose centre lies in any of the triangles ``[T, 3, 2]``."""
-    out = np.zeros(shape, dtype=bool)
-    for t in tris_xy:
-        lo = np.clip(np.floor((t.min(0) - origin) / res).astype(int), 0, np.asarray(shape) - 1)
-        hi = np.clip(np.ceil((t.max(0) - origin) / res).astype(int), 0, np.asarray(shape) - 1)
-        xs = origin[0] + res * (np.arange(lo[0], hi[0] + 1) + 0.5)
-        ys = origin[1] + res * (np.arange(lo[1], hi[1] + 1) + 0.5)
-        P = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1)
-        a, b, c = t
-        v0, v1 = b - a, c - a
-        den = v0[0] * v1[1] - v0[1] * v1[0]
-        if abs(den) < 1e-12:
-            continue
-        d = P - a
-        u = (d[..., 0] * v1[1] - d[..., 1] * v1[0]) / den
-        v = (v0[0] * d[..., 1] - v0[1] * d[..., 0]) / den
-        out[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] |= (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
-    return out
-
-
-def import_mesh(path: Path, cfg: ImportConfig | None = None, name: str | None = None, use_cache: bool = True) -> Scene:
+def import_mesh(path: Path, cfg: ImportConfig | None = None, name: str | None = None, use_cache: bool = True,
+                progress: bool = False, workers: int = 0) -> Scene:
     """A scene from a mesh file (see the module docstring)."""
     cfg = cfg or ImportConfig()
     path = Path(path)
@@ -132,6 +116,8 @@ def import_mesh(path: Path, cfg: ImportConfig | None = None, name: str | None = 
     lo = np.min([m.bounds[0] for _, m in nodes], axis=0)
     hi = np.max([m.bounds[1] for _, m in nodes], axis=0)
     _check_extent(path, lo, hi, cfg)
+    if _is_reconstruction(nodes, cfg, lo, hi):
+        return import_reconstruction(path, nodes, cfg, name, progress)
     floors = [(n, m) for n, m in nodes if _is_floor(n, m, cfg)]
     objects = [(n, m) for n, m in nodes if not _is_floor(n, m, cfg)]
     if not objects:
@@ -142,9 +128,13 @@ def import_mesh(path: Path, cfg: ImportConfig | None = None, name: str | None = 
     stats = DecompositionStats()
     out = PieceBuilder()
     furniture = []
+    plans = []
     for n, m in objects:
         m.apply_translation(shift)
-        for v, f in convex_pieces_of(m, params, cfg.convex_fill, stats, use_cache):
+        plans.append(plan_pieces(m, cfg.convex_fill, stats, small_m=cfg.small_object_m))
+    workers = workers or (os.cpu_count() or 1)
+    for (n, m), node_pieces in zip(objects, assemble_pieces(plans, params, stats, use_cache, workers, progress)):
+        for v, f in node_pieces:
             out.add(v, f, n)
         b = m.bounds
         furniture.append(Furniture(n, category_for_name(n) or "object", (b[0, :2] + b[1, :2]) / 2, b[1] - b[0], 0.0))
@@ -156,55 +146,135 @@ def import_mesh(path: Path, cfg: ImportConfig | None = None, name: str | None = 
         if not floors:
             return np.ones(shape, dtype=bool)
         tris = np.concatenate([m.triangles[:, :, :2] for _, m in floors])
-        return _rasterize_triangles(tris, origin_xy, res, shape)
+        return rasterize_triangles_2d(tris, origin_xy, res, shape)
 
     esdf, floor, occ, labels = build_grids(pieces, bounds, known, cfg.grid, with_labels=True)
     regions = detect_regions(occ, esdf, cfg.grid, labels, pieces.labels, cfg.region_categories)
+    candidates = len(regions)
     regions = keep_reachable(regions, floor, cfg.grid)
+    _check_usable(path, floor, regions, candidates)
     nm = scene_name(path, name)
     desc = {"importer": "mesh", "source": str(path.name), "config": cfg.to_dict(), "floor_nodes": [n for n, _ in floors],
             "z_shift": float(shift[2]), "decomposition": stats.__dict__}  # fmt: skip
     return Scene(f"mesh-{nm}", "mesh", None, desc, bounds, pieces, esdf, floor, regions, furniture)
 
 
+# ----------------------------------------------------------------------------- surfaces
+def sample_triangles(tris: np.ndarray, spacing: float, seed: int = 0) -> np.ndarray:
+    """Points ``[P, 3]`` on triangles ``[T, 3, 3]`` about ``spacing`` apart: 2 area / spacing^2
+    uniform samples per triangle (seeded) plus points every ``spacing`` along every edge, so
+    slivers and thin parts are not lost. Cost is proportional to area and edge length (a
+    barycentric grid per triangle costs edge length squared: slivers made millions)."""
+    tris = np.asarray(tris, dtype=np.float64)
+    if len(tris) == 0:
+        return np.zeros((0, 3))
+    rng = np.random.default_rng(seed)
+    area = 0.5 * np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1)
+    k = np.ceil(2 * area / spacing**2).astype(np.int64)
+    owner = np.repeat(np.arange(len(tris)), k)
+    a, b = rng.random((2, len(owner)))
+    flip = a + b > 1
+    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+    t = tris[owner]
+    inner = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+    e0 = tris.reshape(-1, 3)
+    e1 = tris[:, [1, 2, 0]].reshape(-1, 3)
+    n = np.ceil(np.linalg.norm(e1 - e0, axis=1) / spacing).astype(np.int64) + 1
+    own = np.repeat(np.arange(len(e0)), n)
+    u = (np.arange(len(own)) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(np.maximum(n - 1, 1), n)
+    edges = e0[own] + u[:, None] * (e1[own] - e0[own])
+    return np.concatenate([inner, edges])
+
+
+def _floor_band(fit, cfg: ImportConfig) -> float:
+    return max(cfg.floor_drop_m, 3.0 * fit.residual_m)
+
+
+def _surface_scene(sid: str, kind: str, desc: dict, obstacle: np.ndarray, floor_pts: np.ndarray, cfg: ImportConfig,
+                   path: Path, seen_discs=(), min_voxel_points: int = 1, **geometry) -> Scene:
+    """The scene of levelled surface points (``surface.py``); a scene nobody could use is an error."""
+    g = build_surface_grids(obstacle, floor_pts, cfg.grid, floor_gap_m=cfg.floor_gap_m, min_voxel_points=min_voxel_points,
+                            points_voxel_m=cfg.points_voxel_m, categories=cfg.region_categories, seen_discs=seen_discs)
+    _check_usable(path, g.floor, g.regions, g.candidates)
+    desc["surface_candidates"] = g.candidates
+    if kind == "pointcloud":
+        geometry["boxes"] = _column_boxes(g.occupancy, g.esdf.origin, g.esdf.resolution)
+    return Scene(sid, kind, None, desc, g.bounds, PieceBuilder().build(), g.esdf, g.floor, g.regions, points=g.points, **geometry)
+
+
+def _check_usable(path: Path, floor: FloorGrid, regions: list, candidates: int) -> None:
+    free = floor.free_area_m2()
+    if free < MIN_FREE_FLOOR_M2:
+        raise DatagenError(f"{path}: {free:.2f} m^2 of free floor for the base (need {MIN_FREE_FLOOR_M2:g}); "
+                           "no floor, or the floor is cluttered everywhere")
+    if not regions:
+        raise DatagenError(f"{path}: no reachable task surface ({candidates} horizontal surfaces found, none at "
+                           "0.25-1.5 m with free space above and free floor within reach)")
+
+
+def _is_reconstruction(nodes: list, cfg: ImportConfig, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """One node holding most of the faces and spanning the scene: a fused room surface."""
+    if cfg.reconstruction != "auto":
+        return cfg.reconstruction == "yes"
+    faces = np.array([len(m.faces) for _, m in nodes])
+    big = int(np.argmax(faces))
+    b = nodes[big][1].bounds
+    span = (b[1, :2] - b[0, :2]) / np.maximum(hi[:2] - lo[:2], 1e-9)
+    return len(nodes) <= 5 and faces[big] >= 0.5 * faces.sum() and bool(np.all(span >= 0.8))
+
+
+def import_reconstruction(path: Path, nodes: list, cfg: ImportConfig, name: str | None, progress: bool = False) -> Scene:
+    """A room reconstruction: its triangles kept exactly (fcl BVH), the floor found and
+    levelled from the surface, the ceiling and the floor itself cut from the obstacles."""
+    import trimesh
+
+    steps = _Steps(progress, 4, f"import {path.name}")
+    mesh = trimesh.util.concatenate([m for _, m in nodes])
+    v, f = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
+    area = float(mesh.area)
+    samples = sample_triangles(v[f], cfg.surface_sample_m)
+    steps.done("sampled")
+    fit = find_floor(samples, max_tilt_deg=cfg.max_tilt_deg, inlier_m=cfg.floor_inlier_m, what=f"{path}: mesh")
+    steps.done("floor")
+    v, samples = fit.apply(v), fit.apply(samples)
+    band = _floor_band(fit, cfg)
+    z = v[f][:, :, 2]
+    keep = (z.min(1) < cfg.ceiling_m) & ~(np.abs(z).max(1) <= band)  # ceiling and floor cut
+    faces = f[keep]
+    used = np.unique(faces)
+    remap = np.full(len(v), -1, np.int64)
+    remap[used] = np.arange(len(used))
+    zs = samples[:, 2]
+    obstacle = samples[(zs > band) & (zs < cfg.ceiling_m)]
+    floor_pts = samples[np.abs(zs) <= band]
+    nm = scene_name(path, name)
+    desc = {"importer": "mesh", "mode": "reconstruction", "source": str(path.name), "config": cfg.to_dict(),
+            "faces_in": int(len(f)), "faces_kept": int(len(faces)), "surface_area_m2": round(area, 3),
+            "floor_band_m": round(band, 6), "level": fit.to_dict()}  # fmt: skip
+    scene = _surface_scene(f"mesh-{nm}", "mesh", desc, obstacle, floor_pts, cfg, path,
+                           mesh=(v[used], remap[faces].astype(np.int32)))
+    steps.done("grids")
+    steps.close()
+    return scene
+
+
 # ----------------------------------------------------------------------------- point clouds
+def remove_outliers(points: np.ndarray, k: int, std: float) -> np.ndarray:
+    """Statistical outlier removal (as PCL's / Open3D's): keep points whose mean distance to
+    their ``k`` nearest neighbours is within ``std`` standard deviations of the mean."""
+    if std <= 0 or len(points) <= k:
+        return points
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(points).query(points, k=k + 1, workers=-1)
+    m = d[:, 1:].mean(1)
+    return points[m <= m.mean() + std * m.std()]
+
+
 def level_floor(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation and shift putting the floor plane at z = 0 -> ``(R [3, 3], t [3])``.
-
-    The floor is the densest 2 cm z-slice within 0.5 m of the lowest points (a wide window
-    would catch a large horizontal surface instead: the PCL room scan has one at 1.15 m
-    with three times the floor's points); a plane is
-    fitted (SVD) to the points within 5 cm of it, then refitted within 3 cm."""
-    z = points[:, 2]
-    zmin = float(np.percentile(z, 0.1))
-    hist, edges = np.histogram(z, bins=np.arange(zmin - 0.02, zmin + 0.5, 0.02))
-    k = int(np.argmax(hist))
-    z_floor = 0.5 * (edges[k] + edges[k + 1])
-    sel = points[np.abs(z - z_floor) < 0.05]
-    if len(sel) < 50:
-        raise DatagenError(f"point cloud has no floor (fewer than 50 points near z = {z_floor:.2f})")
-    n, c = _plane(sel)
-    d = (points - c) @ n
-    sel = points[np.abs(d) < 0.03]
-    if len(sel) >= 50:
-        n, c = _plane(sel)
-    # rotation taking n to +z (Rodrigues)
-    zaxis = np.array([0.0, 0.0, 1.0])
-    v = np.cross(n, zaxis)
-    s, cth = np.linalg.norm(v), float(n @ zaxis)
-    if s < 1e-12:
-        R = np.eye(3)
-    else:
-        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-        R = np.eye(3) + vx + vx @ vx * ((1 - cth) / s**2)
-    t = np.array([0.0, 0.0, -float((R @ c)[2])])
-    return R, t
-
-
-def _plane(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    c = p.mean(0)
-    n = np.linalg.svd(p - c, full_matrices=False)[2][2]
-    return (n if n[2] > 0 else -n), c
+    """Rotation and shift putting the floor plane at z = 0 -> ``(R [3, 3], t [3])`` (``levelling.find_floor``)."""
+    fit = find_floor(points, what="point cloud")
+    return fit.R, fit.t
 
 
 def _column_boxes(occ: np.ndarray, origin: np.ndarray, res: float) -> np.ndarray:
@@ -218,73 +288,102 @@ def _column_boxes(occ: np.ndarray, origin: np.ndarray, res: float) -> np.ndarray
     return np.stack([lo, hi], axis=1)
 
 
-def import_point_cloud(path: Path, cfg: ImportConfig | None = None, name: str | None = None) -> Scene:
+def import_point_cloud(path: Path, cfg: ImportConfig | None = None, name: str | None = None, progress: bool = False) -> Scene:
     """A scene from a point-cloud map (see the module docstring)."""
     cfg = cfg or ImportConfig()
     path = _check_file(Path(path))
+    steps = _Steps(progress, 4, f"import {path.name}")
     pts = read_points(path)
     if len(pts) == 0:
         raise DatagenError(f"{path}: point cloud has no points")
     bad = ~np.isfinite(pts).all(axis=1)
     if bad.any():
         raise DatagenError(f"{path}: {int(bad.sum())} of {len(pts)} points are NaN or infinite; clean the map first")
+    n_in = len(pts)
     pts = (pts @ _up_rotation(cfg.up).T) * UNIT_SCALE[cfg.units]
     _check_extent(path, pts.min(0), pts.max(0), cfg)
-    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= cfg.crop_radius_m]
-    R, t = level_floor(pts)
-    pts = pts @ R.T + t
-    grid = cfg.grid
-    res = grid.esdf_resolution_m
-    obst = pts[(pts[:, 2] > cfg.floor_drop_m) & (pts[:, 2] < cfg.ceiling_m)]
-    floor_pts = pts[np.abs(pts[:, 2]) <= cfg.floor_drop_m]
-    lo, hi = pts.min(0), pts.max(0)
-    bounds = np.array([[lo[0], lo[1], 0.0], [hi[0], hi[1], min(hi[2], cfg.ceiling_m)]])
-    origin, shape, forigin, fshape = grid_frame(bounds, grid)
-    ijk = np.round((obst - origin) / res).astype(np.int64)
-    keep = np.all((ijk >= 0) & (ijk < np.asarray(shape)), axis=1)
-    occ = np.zeros(shape, dtype=bool)
-    occ[tuple(ijk[keep].T)] = True
-    sdf = signed_distance_from_occupancy(occ, res).astype(np.float32).astype(np.float64)
-    esdf = ESDF(origin, res, sdf)
-    fr = grid.floor_resolution_m
-
-    def cells(p: np.ndarray) -> np.ndarray:
-        m = np.zeros(fshape, dtype=bool)
-        ij = np.floor((p[:, :2] - forigin) / fr).astype(np.int64)
-        ok = np.all((ij >= 0) & (ij < np.asarray(fshape)), axis=1)
-        m[tuple(ij[ok].T)] = True
-        return m
-
-    from scipy.ndimage import binary_closing, binary_fill_holes
-
-    # floor seen by the scanner, gaps between scan lines closed, shadowed holes filled
-    known = binary_fill_holes(binary_closing(cells(floor_pts), np.ones((5, 5), bool)))
-    obstacle = cells(obst[obst[:, 2] <= grid.base_band_m])
-    obstacle_body = cells(obst[obst[:, 2] <= grid.body_band_m])
-    floor = FloorGrid(forigin, fr, known, obstacle, obstacle_body, grid.base_band_m, grid.body_band_m)
-    regions = keep_reachable(detect_regions(occ, esdf, grid, categories=cfg.region_categories), floor, grid)
-    # observation points: one per points_voxel_m voxel (first point of each, deterministic)
-    key = np.floor(obst / cfg.points_voxel_m).astype(np.int64)
-    _, first = np.unique(key, axis=0, return_index=True)
-    obs_points = obst[np.sort(first)].astype(np.float32).astype(np.float64)  # stored as float32
+    if cfg.crop_radius_m > 0:
+        pts = pts[np.hypot(pts[:, 0], pts[:, 1]) <= cfg.crop_radius_m]
+    pts = voxel_first(pts, min(cfg.points_voxel_m, cfg.grid.esdf_resolution_m / 2))  # bounds the work on dense maps
+    steps.done("read")
+    pts = remove_outliers(pts, cfg.outlier_neighbours, cfg.outlier_std)
+    steps.done("outliers")
+    fit = find_floor(pts, max_tilt_deg=cfg.max_tilt_deg, inlier_m=cfg.floor_inlier_m, what=f"{path}: point cloud")
+    pts = fit.apply(pts)
+    band = _floor_band(fit, cfg)
+    steps.done("floor")
+    obstacle = pts[(pts[:, 2] > band) & (pts[:, 2] < cfg.ceiling_m)]
+    floor_pts = pts[np.abs(pts[:, 2]) <= band]
+    if len(obstacle) == 0:
+        raise DatagenError(f"{path}: nothing above the floor below {cfg.ceiling_m} m")
+    discs = _scanner_disc(fit.apply(np.zeros(3)), floor_pts, cfg)
     nm = scene_name(path, name)
-    desc = {"importer": "pointcloud", "source": str(path.name), "config": cfg.to_dict(), "points_in": int(len(bad)),
-            "points_kept": int(len(pts)), "level_rotation": np.round(R, 12).tolist(), "level_shift": np.round(t, 12).tolist()}  # fmt: skip
-    return Scene(f"pcd-{nm}", "pointcloud", None, desc, bounds, PieceBuilder().build(), esdf, floor, regions,
-                 boxes=_column_boxes(occ, origin, res), points=obs_points)  # fmt: skip
+    desc = {"importer": "pointcloud", "source": str(path.name), "config": cfg.to_dict(), "points_in": int(n_in),
+            "points_kept": int(len(pts)), "floor_band_m": round(band, 6), "level": fit.to_dict(),
+            "scanner_disc": [round(float(x), 6) for d in discs for x in d],
+            "level_rotation": np.round(fit.R, 12).tolist(), "level_shift": np.round(fit.t, 12).tolist()}  # fmt: skip
+    scene = _surface_scene(f"pcd-{nm}", "pointcloud", desc, obstacle, floor_pts, cfg, path, seen_discs=discs,
+                           min_voxel_points=cfg.min_voxel_points)
+    steps.done("grids")
+    steps.close()
+    return scene
 
 
-def import_any(path: Path, cfg: ImportConfig | None = None, name: str | None = None) -> Scene:
+def _scanner_disc(origin: np.ndarray, floor_pts: np.ndarray, cfg: ImportConfig) -> list[tuple[float, float, float]]:
+    """The blind disc under the scanner, when the map's origin is a plausible scanner pose
+    (0.2-3 m above the floor, floor seen within 5 m of it): out to the nearest seen floor
+    (0.5th percentile of the floor points' distances) plus the gap closing width."""
+    if not (0.2 <= origin[2] <= 3.0) or len(floor_pts) < 50:
+        return []
+    r = np.hypot(floor_pts[:, 0] - origin[0], floor_pts[:, 1] - origin[1])
+    r0 = float(np.percentile(r, 0.5))
+    return [(float(origin[0]), float(origin[1]), r0 + cfg.floor_gap_m)] if r0 < 5.0 else []
+
+
+_OPEN_BARS: list = []
+
+
+class _Steps:
+    """A progress bar over an import's steps (stderr, terminals only; off unless asked).
+    ``import_any`` closes every open bar when an import fails, so the error stays one line."""
+
+    def __init__(self, enabled: bool, total: int, desc: str) -> None:
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, unit="step", leave=False, disable=None)
+            _OPEN_BARS.append(self.bar)
+
+    def done(self, what: str) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix_str(what)
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def import_any(path: Path, cfg: ImportConfig | None = None, name: str | None = None, progress: bool = False) -> Scene:
     """Mesh or point cloud by content: ``.pcd`` and face-less PLY are point clouds."""
+    try:
+        return _import_any(path, cfg, name, progress)
+    finally:
+        while _OPEN_BARS:
+            _OPEN_BARS.pop().close()
+
+
+def _import_any(path: Path, cfg: ImportConfig | None, name: str | None, progress: bool) -> Scene:
     path = _check_file(Path(path))
     suffix = path.suffix.lower()
     if suffix == ".pcd" or suffix == ".xyz":
-        return import_point_cloud(path, cfg, name)
+        return import_point_cloud(path, cfg, name, progress=progress)
     if suffix == ".ply":
         head = path.read_bytes()[:4096].decode("latin-1", errors="replace")
         faces = re.search(r"element face (\d+)", head)
         if not faces or int(faces.group(1)) == 0:
-            return import_point_cloud(path, cfg, name)
+            return import_point_cloud(path, cfg, name, progress=progress)
     if suffix not in MESH_SUFFIXES:
         raise DatagenError(f"{path}: unknown scene file type {suffix!r} (meshes: {sorted(MESH_SUFFIXES)}, point clouds: {sorted(POINT_SUFFIXES)})")
-    return import_mesh(path, cfg, name)
+    return import_mesh(path, cfg, name, progress=progress)

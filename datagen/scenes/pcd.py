@@ -6,7 +6,9 @@ DATA), then the data. ``binary`` is row-major records; ``binary_compressed`` is 
 little-endian uint32 (compressed size, uncompressed size) followed by an LZF block whose
 content is column-major: all of field 1, then all of field 2, ... FAST-LIO2 maps and
 PCL's own samples use it. LZF (liblzf) is decoded here in pure Python/numpy so no extra
-package is needed; 1.3 MB of output decodes in well under a second.
+package is needed; 1.3 MB of output decodes in well under a second. ``read_pcd`` uses
+pypcd4 when it is installed (a dependency: C LZF, 5x faster on the PCL scan) and this
+reader otherwise; the two agree bit for bit on the shared scan (tests).
 """
 
 from __future__ import annotations
@@ -60,7 +62,25 @@ def lzf_decompress(data: bytes, expected_size: int) -> bytes:
 
 
 def read_pcd(path: Path) -> np.ndarray:
-    """xyz points ``[N, 3]`` float64 of a PCD file (other fields are read and dropped)."""
+    """xyz points ``[N, 3]`` float64 of a PCD file (other fields are read and dropped).
+
+    pypcd4 (C LZF, the field's reader) when installed; anything it refuses goes to the
+    reader below, which either reads it or says in one line why not."""
+    try:
+        import pypcd4
+    except ImportError:
+        return _read_pcd_own(path)
+    try:
+        pc = pypcd4.PointCloud.from_path(Path(path))
+        if not all(f in pc.fields for f in "xyz"):
+            return _read_pcd_own(path)
+        return np.asarray(pc.numpy(("x", "y", "z")), dtype=np.float64).reshape(-1, 3)
+    except Exception:  # noqa: BLE001 - ours reports the problem in one line
+        return _read_pcd_own(path)
+
+
+def _read_pcd_own(path: Path) -> np.ndarray:
+    """The PCL format read directly (module docstring)."""
     raw = Path(path).read_bytes()
     header: dict[str, list[str]] = {}
     pos = 0

@@ -3,7 +3,7 @@
 Procedural furniture knows its surfaces; imported scenes do not, so ``detect_regions``
 finds them in the voxel occupancy: an occupied voxel with free space above it is a
 surface voxel; 26-connected groups of surface voxels one or two voxels thick form one
-horizontal surface, fitted with a rectangle in its principal axes (5th-95th percentile of
+horizontal surface (a thicker group is split into its flat parts, ``_flat_parts``), fitted with a rectangle in its principal axes (5th-95th percentile of
 the voxel centres, so a stray voxel does not inflate it). Both paths end in
 ``keep_reachable``: a region stays when the free floor (base centre, circumscribed
 radius) comes within ``region_reach_m`` of it and it is big and open enough.
@@ -102,9 +102,7 @@ def detect_regions(
     order = np.argsort(ids, kind="stable")
     idx, ids = idx[order], ids[order]
     splits = np.flatnonzero(np.diff(ids)) + 1
-    for cells in np.split(idx, splits):
-        if len(cells) < min_cells or np.ptp(cells[:, 2]) > 2:
-            continue
+    for cells in (part for comp_cells in np.split(idx, splits) for part in _flat_parts(comp_cells, min_cells)):
         cat, source = "surface", ""
         if labels is not None and label_names is not None:
             lab = labels[cells[:, 0], cells[:, 1], cells[:, 2]]
@@ -130,6 +128,37 @@ def detect_regions(
             heights.append((stop[0] if len(stop) else len(run)) * res)
         regions.append(Region(cat, z, center, size, yaw, float(np.percentile(heights, 10)), source))
     return regions
+
+
+def _flat_parts(cells: np.ndarray, min_cells: float):
+    """Horizontal parts (at most 3 voxel levels thick) of one 26-connected group of surface
+    voxels. A group thicker than that is not dropped whole: on real geometry a desk top
+    touches the monitor on it, a counter the cabinet above it, and scanner noise thickens a
+    surface, so each dense 3-level window is taken out and split into its 8-connected
+    parts in the plane; sloped surfaces leave only thin strips, which the size rule drops."""
+    if len(cells) < min_cells:
+        return
+    if np.ptp(cells[:, 2]) <= 2:
+        yield cells
+        return
+    rest = cells
+    while len(rest) >= min_cells:
+        ks, counts = np.unique(rest[:, 2], return_counts=True)
+        win = np.array([counts[np.abs(ks - k) <= 1].sum() for k in ks])
+        if win.max() < min_cells:
+            return
+        k = ks[int(np.argmax(win))]
+        sel = np.abs(rest[:, 2] - k) <= 1
+        part, rest = rest[sel], rest[~sel]
+        lo = part[:, :2].min(0)
+        plane = np.zeros(tuple(np.ptp(part[:, :2], axis=0) + 1), dtype=bool)
+        plane[tuple((part[:, :2] - lo).T)] = True
+        lab, n = label(plane, structure=np.ones((3, 3), dtype=int))
+        ids = lab[tuple((part[:, :2] - lo).T)]
+        for c in range(1, n + 1):
+            sub_cells = part[ids == c]
+            if len(sub_cells) >= min_cells:
+                yield sub_cells
 
 
 def _rectangle(xy: np.ndarray, res: float):

@@ -118,7 +118,9 @@ class Scene:
     furniture: list[Furniture] = field(default_factory=list)
     rooms: list[list[float]] = field(default_factory=list)  # [xmin, ymin, xmax, ymax] per room
     boxes: np.ndarray | None = None  # [M, 2, 3] occupied-voxel boxes (point clouds)
-    points: np.ndarray | None = None  # [P, 3] obstacle points (point clouds), downsampled
+    points: np.ndarray | None = None  # [P, 3] obstacle points (point clouds, reconstructions), downsampled
+    # exact surface triangles (room reconstructions): (vertices [V, 3], faces [F, 3]), an fcl BVH mesh
+    mesh: tuple[np.ndarray, np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in SCENE_KINDS:
@@ -132,6 +134,8 @@ class Scene:
             from planner.world.collision import CollisionWorld
 
             self._world = CollisionWorld(list(self.pieces), self.boxes)
+            if self.mesh is not None and len(self.mesh[1]):
+                _add_bvh_mesh(self._world, *self.mesh)
         return self._world
 
     def sample_surface_points(self, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -181,8 +185,27 @@ class Scene:
             "furniture": [f.to_dict() for f in self.furniture],
             "regions": [r.to_dict() for r in self.regions],
             "counts": {"pieces": len(self.pieces), "boxes": 0 if self.boxes is None else int(len(self.boxes)),
-                       "points": 0 if self.points is None else int(len(self.points))},  # fmt: skip
+                       "points": 0 if self.points is None else int(len(self.points)),
+                       "mesh_faces": 0 if self.mesh is None else int(len(self.mesh[1]))},  # fmt: skip
         }
+
+
+def _add_bvh_mesh(world, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Add one triangle mesh to a ``CollisionWorld`` as an fcl BVH (OBBRSS) model: a room
+    reconstruction is a surface, not a solid, and its exact triangles are the truth the
+    labeller checks against (convex hulls of a whole-room surface fill the room)."""
+    import fcl
+
+    m = fcl.BVHModel()
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int32)
+    m.beginModel(len(v), len(f))
+    m.addSubModel(v, f)
+    m.endModel()
+    obj = fcl.CollisionObject(m, fcl.Transform())
+    world.objects.append(obj)
+    world.manager.registerObject(obj)
+    world.manager.setup()
 
 
 def grid_frame(bounds: np.ndarray, grid: GridConfig) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray, tuple[int, int]]:

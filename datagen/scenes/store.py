@@ -1,7 +1,8 @@
 """Scene store: a scene saved once, loaded by id; disjoint train / unseen seeds.
 
 Layout: ``<store>/<scene id>/`` with ``scene.json`` (description), ``pieces.npz`` (convex
-pieces; voxel boxes and points for scans), ``esdf.npz`` and ``floor.npz``. Saving writes a
+pieces; voxel boxes and points for scans; the exact triangles ``mesh_vertices`` /
+``mesh_faces`` of a room reconstruction), ``esdf.npz`` and ``floor.npz``. Saving writes a
 temporary directory beside the target and renames it into place, so a reader (or a run
 killed mid-save) never sees half a scene. The ``.npz`` files are written with a fixed zip
 timestamp, so the same scene gives the same bytes (``np.savez`` stamps the clock).
@@ -113,6 +114,9 @@ def write_scene_files(scene: Scene, d: Path) -> None:
         pieces["boxes"] = np.asarray(scene.boxes, dtype=np.float64)
     if scene.points is not None:
         pieces["points"] = np.asarray(scene.points, dtype=np.float32)
+    if scene.mesh is not None:
+        pieces["mesh_vertices"] = np.asarray(scene.mesh[0], dtype=np.float64)
+        pieces["mesh_faces"] = np.asarray(scene.mesh[1], dtype=np.int32)
     write_npz(d / PIECES_NPZ, pieces)
     e = scene.esdf
     write_npz(d / ESDF_NPZ, {"origin": e.origin, "resolution": np.array(e.resolution), "values": e.values.astype(np.float32)})
@@ -130,6 +134,7 @@ def read_scene_files(d: Path) -> Scene:
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as err:
         raise DatagenError(f"{d}: damaged scene ({type(err).__name__}: {err})") from None
     points = p.pop("points", None)
+    mesh_v, mesh_f = p.pop("mesh_vertices", None), p.pop("mesh_faces", None)
     return Scene(
         id=desc["id"],
         kind=desc["kind"],
@@ -144,4 +149,5 @@ def read_scene_files(d: Path) -> Scene:
         rooms=desc["rooms"],
         boxes=p.get("boxes"),
         points=None if points is None else points.astype(np.float64),
+        mesh=None if mesh_v is None else (mesh_v, mesh_f),
     )

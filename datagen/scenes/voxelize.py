@@ -66,3 +66,24 @@ def footprint(pieces: ConvexPieces, origin_xy: np.ndarray, resolution: float, sh
     origin = np.array([origin_xy[0] + resolution / 2, origin_xy[1] + resolution / 2, (z_lo + z_hi) / 2])
     _mark_boxes(pieces, origin, res, tuple(shape) + (1,), res / 2, out, None)
     return out[:, :, 0]
+
+
+def rasterize_triangles_2d(tris_xy: np.ndarray, origin: np.ndarray, res: float, shape: tuple[int, int]) -> np.ndarray:
+    """Cells whose centre lies in any of the triangles ``[T, 3, 2]``."""
+    out = np.zeros(shape, dtype=bool)
+    for t in tris_xy:
+        lo = np.clip(np.floor((t.min(0) - origin) / res).astype(int), 0, np.asarray(shape) - 1)
+        hi = np.clip(np.ceil((t.max(0) - origin) / res).astype(int), 0, np.asarray(shape) - 1)
+        xs = origin[0] + res * (np.arange(lo[0], hi[0] + 1) + 0.5)
+        ys = origin[1] + res * (np.arange(lo[1], hi[1] + 1) + 0.5)
+        P = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1)
+        a, b, c = t
+        v0, v1 = b - a, c - a
+        den = v0[0] * v1[1] - v0[1] * v1[0]
+        if abs(den) < 1e-12:
+            continue
+        d = P - a
+        u = (d[..., 0] * v1[1] - d[..., 1] * v1[0]) / den
+        v = (v0[0] * d[..., 1] - v0[1] * d[..., 0]) / den
+        out[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1] |= (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
+    return out
