@@ -60,7 +60,8 @@ def plan_tasks(path: str, tasks: int, seed: int) -> dict:
     from planner.tasks import Rejections, TaskConfig
 
     tmp = tempfile.mkdtemp()
-    os.environ["RLMM_CACHE_DIR"] = tmp
+    old = os.environ.get("RLMM_CACHE_DIR")
+    os.environ["RLMM_CACHE_DIR"] = tmp  # a cold coacd cache (the compiled NLPs keep theirs: restored below)
     try:
         t0, c0 = time.perf_counter(), time.process_time()
         ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -69,6 +70,10 @@ def plan_tasks(path: str, tasks: int, seed: int) -> dict:
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0 + (ch1.ru_utime - ch0.ru_utime)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        if old is None:
+            os.environ.pop("RLMM_CACHE_DIR", None)
+        else:
+            os.environ["RLMM_CACHE_DIR"] = old
     robot = load_robot()
     planner = ExpertPlanner(robot, PlannerConfig(), TaskConfig())
     checker = Checker(robot, scene.collision_world())

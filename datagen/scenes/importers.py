@@ -1,20 +1,25 @@
 """Imported scenes: rooms given as mesh files, and real point-cloud maps.
 
-Both end in the same ``Scene`` as a procedural room (pieces or voxel boxes, ESDF, floor
-plan, regions), so everything downstream works on them unchanged.
+All end in the same ``Scene`` as a procedural room (ESDF, floor plan, regions, an fcl
+world), so everything downstream works on them unchanged. Three kinds of input:
 
-Meshes (OBJ, GLB/GLTF, PLY, STL; ``units`` and ``up`` options): each node is placed at its
-world pose, floor/carpet nodes and thin slabs at z ~ 0 are dropped (the floor is not an
-obstacle) but their footprint says where floor exists, the floor top is moved to z = 0,
-and each node is reduced to convex pieces (``convex.py``). Regions are found in the voxel
-occupancy and named after the node they lie on.
+* object meshes (OBJ, GLB/GLTF, PLY, STL; ``units`` and ``up`` options), e.g. a modelled
+  house with one node per model: each node at its world pose, floor/carpet nodes and thin
+  slabs at z ~ 0 dropped (their footprint says where floor exists), the floor top moved to
+  z = 0, each node reduced to convex pieces (``convex.py``: hulls where exact enough,
+  coacd in parallel where not); regions found in the voxel occupancy, named after nodes;
+* room reconstructions (one fused surface: TSDF, Replica, ScanNet style; detected or
+  forced with ``reconstruction``): never decomposed; the exact triangles are the fcl
+  geometry (a BVH mesh), the floor is found and levelled from the surface
+  (``levelling.py``), ceiling and floor triangles are cut, and ESDF, floor plan and
+  regions come from surface samples (``surface.py``);
+* point-cloud maps (PCD incl. binary_compressed, PLY, XYZ): cropped to ``crop_radius_m``
+  around the scanner, thinned to 2.5 cm, outliers removed, levelled (``levelling.py``),
+  then ``surface.py``; fcl gets one tight box per vertical run of occupied voxels.
 
-Point clouds (PCD incl. binary_compressed, PLY): cropped to ``crop_radius_m`` around the
-scanner, levelled (floor plane fitted and turned to z = 0), then occupancy is the voxels
-that hold points between ``floor_drop_m`` and ``ceiling_m``. A scan sees surfaces only, so
-this is a shell: inside a thick object the ESDF is positive again past the shell, i.e. the
-sign is only meaningful within about a voxel of what the scanner saw. fcl gets one box per
-vertical run of occupied voxels.
+An input that gives no usable scene (empty, unreadable, NaN points, wrong units, no
+floor, no free floor for the base, no reachable task surface) raises ``DatagenError``
+with one line, before anything is written.
 """
 
 from __future__ import annotations
@@ -198,7 +203,7 @@ def _surface_scene(sid: str, kind: str, desc: dict, obstacle: np.ndarray, floor_
     _check_usable(path, g.floor, g.regions, g.candidates)
     desc["surface_candidates"] = g.candidates
     if kind == "pointcloud":
-        geometry["boxes"] = _column_boxes(g.occupancy, g.esdf.origin, g.esdf.resolution)
+        geometry["boxes"] = _column_boxes(g.occupancy, g.esdf.origin, g.esdf.resolution, obstacle)
     return Scene(sid, kind, None, desc, g.bounds, PieceBuilder().build(), g.esdf, g.floor, g.regions, points=g.points, **geometry)
 
 
@@ -277,14 +282,40 @@ def level_floor(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return fit.R, fit.t
 
 
-def _column_boxes(occ: np.ndarray, origin: np.ndarray, res: float) -> np.ndarray:
-    """One box ``[2, 3]`` per vertical run of occupied voxels (cells centred on nodes)."""
+BOX_PAD_M = 0.01  # point boxes reach this far past their points (scanner noise, the gaps between returns)
+
+
+def _column_boxes(occ: np.ndarray, origin: np.ndarray, res: float, points: np.ndarray | None = None) -> np.ndarray:
+    """One box ``[2, 3]`` per vertical run of occupied voxels (cells centred on nodes).
+
+    With ``points``: each box is the bounding box of the run's points padded by
+    ``BOX_PAD_M`` (clipped to the run's cells). Whole voxel cubes reach up to half a voxel
+    past the surface the scanner saw, further than the ESDF (distance to the nearest
+    occupied node) says, so the labeller found collisions the optimizer could not see:
+    in the PCL scan 4 of 10 expert plans failed that way."""
     padded = np.concatenate([np.zeros(occ.shape[:2] + (1,), bool), occ, np.zeros(occ.shape[:2] + (1,), bool)], axis=2)
     d = np.diff(padded.astype(np.int8), axis=2)
     starts = np.argwhere(d == 1)
     ends = np.argwhere(d == -1)  # same (i, j) order, same count
     lo = origin + res * (starts - 0.5)
     hi = origin + res * (np.column_stack([ends[:, :2], ends[:, 2] - 1]) + 0.5)
+    if points is None or len(starts) == 0:
+        return np.stack([lo, hi], axis=1)
+    run = np.full(occ.shape, -1, dtype=np.int64)
+    for r, (s, e) in enumerate(zip(starts, ends)):
+        run[s[0], s[1], s[2]: e[2]] = r
+    ijk = np.round((points - origin) / res).astype(np.int64)
+    ok = np.all((ijk >= 0) & (ijk < np.asarray(occ.shape)), axis=1)
+    rid = run[tuple(ijk[ok].T)]
+    p = points[ok][rid >= 0]
+    rid = rid[rid >= 0]
+    plo = np.full((len(starts), 3), np.inf)
+    phi = np.full((len(starts), 3), -np.inf)
+    np.minimum.at(plo, rid, p)
+    np.maximum.at(phi, rid, p)
+    seen = np.isfinite(plo[:, 0])
+    lo[seen] = np.maximum(lo[seen], plo[seen] - BOX_PAD_M)
+    hi[seen] = np.minimum(hi[seen], phi[seen] + BOX_PAD_M)
     return np.stack([lo, hi], axis=1)
 
 
