@@ -272,6 +272,8 @@ def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Pa
                            options=WriteOptions(max_shard_rows=max(g.rows_per_shard, 64), row_group_rows=min(64, g.rows_per_shard),
                                                 write_mcap=g.write_mcap))
     for split in SPLITS:
+        if split == "real" and not any(st.stream == "real" for st in streams):
+            continue  # no real maps: no real split (and none reported)
         n = 0
         for k, table in enumerate(_shard_tables(pipeline, streams, work, split)):
             have = (out / parquet_path(split, k)).exists() and (not g.write_mcap or (out / mcap_path(split, k)).exists())

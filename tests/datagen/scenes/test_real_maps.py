@@ -94,7 +94,7 @@ def test_fused_reconstruction_is_kept_as_triangles(fused_room_file, robot_collis
     v, f = s.mesh
     assert len(f) > 0 and v[np.unique(f)][:, 2].max() < 2.6  # the ceiling slab is cut
     assert s.floor.free_area_m2() > 8.0
-    assert _regions_near(s, 0.75) and _regions_near(s, 0.72, 0.04) or _regions_near(s, 0.75)
+    assert _regions_near(s, 0.75, 0.05) and _regions_near(s, 0.9, 0.05)  # table / desk tops, cabinet top
     assert len(s.regions) >= 3
     world = s.collision_world()
     free = np.argwhere(s.floor.largest_component())
