@@ -212,6 +212,7 @@ def assemble_pieces(plans: list[list], params: CoacdParams, stats: Decomposition
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
+        todo.sort(key=lambda j: -len(j[3]))  # longest first: a big part started last is the whole tail
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as ex:
             futs = {ex.submit(_decompose_job, (v, f, params, use_cache)): (i, k) for i, k, v, f in todo}
             from concurrent.futures import as_completed
