@@ -135,7 +135,7 @@ class EvaluateConfig:
     after every k executed segments. The controller's rate and horizon are those of
     ``planner.control.MPCSettings`` unless set here."""
 
-    splits: tuple[str, ...] = ("seen", "unseen")
+    splits: tuple[str, ...] = ("seen", "unseen", "real")  # splits a dataset lacks are skipped
     batch_size: int = 32
     max_tasks: int = 0  # 0: every task of the split
     timing_repeats: int = 20  # single-observation chunks timed for "inference time per chunk"

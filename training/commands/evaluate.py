@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     splits = tuple(s for s in cfg.splits if s in manifest["splits"])
     missing = [s for s in cfg.splits if s not in manifest["splits"]]
     if missing:
-        print(f"skipping split(s) {missing}: not in {root} (has {sorted(manifest['splits'])})")
+        print(f"no {'/'.join(missing)} split in {root}: evaluating {'/'.join(splits) or 'nothing'}")
     if not splits:
         raise TrainingError(f"none of the evaluation splits {list(cfg.splits)} is in {root}")
     if not args.checkpoints and not cfg.expert:
