@@ -98,7 +98,10 @@ def run(args: argparse.Namespace) -> int:
         results.append(row)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    table = results_table(results, splits)
+    sim = tuple(s for s in splits if s != "real")
+    table = results_table(results, sim) if sim else ""
+    if "real" in splits:  # the paper's Table 2: tasks in real maps, reported on their own
+        table = (table + "\n\n## Table 2 layout (real maps)\n\n" if table else "") + results_table(results, ("real",))
     exec_table = results_table(results, splits, EXEC_COLUMNS, time_col=False)
     st = tracker.settings
     proto = (f"one chunk executed to its end" if cfg.max_chunks == 1 else

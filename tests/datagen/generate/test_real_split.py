@@ -89,3 +89,18 @@ def test_cli_real_overrides_and_missing_map_is_one_line(tmp_path, capsys, scan):
     assert pipe.generate.totals(1)["real"] == 3 and pipe.identity()["real"]["maps"][0]["name"] == "office.pcd"
     assert "real" not in load_pipeline(toml).identity()  # no maps: identity as before real maps existed
     assert np.isfinite(pipe.generate.quota("real"))
+
+
+def test_training_evaluate_reports_the_real_split(dataset, tmp_path):
+    """The real split's chunks are executed in the imported map's geometry and reported in the
+    paper's Table 2 layout beside seen / unseen (whatever the synthetic planner's success)."""
+    import csv
+
+    from training.cli import main as training_main
+
+    out = tmp_path / "eval"
+    assert training_main(["evaluate", str(dataset), "--out", str(out)]) == 0
+    text = (out / "results.md").read_text()
+    assert "## Table 1 layout" in text and "## Table 2 layout (real maps)" in text and "| real Succ. (%)" in text
+    rows = [r for r in csv.DictReader((out / "rollouts.csv").open()) if r["split"] == "real"]
+    assert len(rows) == 3 and {r["scene_id"] for r in rows} == {"pcd-office"}
