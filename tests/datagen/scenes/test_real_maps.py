@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.cli import main as datagen_main
 from datagen.errors import DatagenError
 from datagen.scenes.importers import import_any, import_point_cloud
 from datagen.scenes.levelling import find_floor
 from datagen.scenes.store import SceneStore
 from datagen.scenes.variants import _rot, lidar_points, write_pcd
+from tests.datagen.scenes.test_scene_import import _cli_fails
 
 
 def _furnished_room(ceiling: bool = True) -> trimesh.Trimesh:
@@ -121,13 +121,6 @@ def test_lidar_map_tilted_noisy_and_offset(lidar_file):
 
 
 # ----------------------------------------------------------------------------- bad input
-def _cli_fails(tmp_path, capsys, *args):
-    out = tmp_path / "store"
-    rc = datagen_main(["scenes", "--out", str(out), *args])
-    err = capsys.readouterr().err.strip()
-    assert rc == 2 and "\n" not in err and err.startswith("datagen scenes: error:"), err
-    assert not out.exists(), "bad input must write nothing"
-    return err
 
 
 def test_cloud_with_no_floor(tmp_path, capsys):
