@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +55,6 @@ class RolloutResult:
     reward: float
     scene_id: str = ""
     episode_id: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 def failure_reasons(m) -> list[str]:
