@@ -83,6 +83,25 @@ class RolloutRunner:
         self._scenes: dict[str, tuple[Any, Any]] = {}
         self._obs = None
 
+    @classmethod
+    def for_dataset(cls, dataset: str | Path, ev, scenes: str | Path | None = None) -> "RolloutRunner":
+        """The runner every command uses for ``dataset``: its scene store (or ``scenes``), its
+        reward normalization (``stats.json``) and chunk length (manifest dims), and the
+        controller and protocol of the ``[evaluate]`` settings ``ev``."""
+        import json
+
+        from planner.control import ChunkTracker, MPCSettings
+        from planner.robot.model import load_robot
+
+        root = Path(dataset)
+        manifest, stats = root / "manifest.json", root / "stats.json"
+        dims = json.loads(manifest.read_text()).get("dims", {}) if manifest.is_file() else {}
+        norm = json.loads(stats.read_text()).get("reward_normalization") if stats.is_file() else None
+        robot = load_robot()
+        tracker = ChunkTracker(robot, MPCSettings(rate_hz=ev.controller_rate_hz, horizon=ev.controller_horizon))
+        return cls(scenes or root / "scenes", robot, replan_every=ev.replan_every, max_chunks=ev.max_chunks,
+                   reward_norm=norm, horizon=int(dims.get("H", 50)), tracker=tracker)
+
     # ------------------------------------------------------------------ scenes
     def scene(self, sid: str):
         if sid not in self._scenes:
@@ -133,8 +152,7 @@ class RolloutRunner:
         q_all = np.vstack(executed)
         ref_jl = any(bool(np.any(p[:, 3:] < lim.q_lower - 1e-6) or np.any(p[:, 3:] > lim.q_upper + 1e-6)) for p in planned)
         smooth, reward = self._chunk_scale(sc, q_all, goal_points)
-        tracking = {k: (max(t[k] for t in tracks) if k.endswith("max_m") or k.endswith("max_rad")
-                        else float(np.mean([t[k] for t in tracks]))) for k in tracks[0]}
+        tracking = {k: float(max(t[k] for t in tracks) if "_max_" in k else np.mean([t[k] for t in tracks])) for k in tracks[0]}
         return RolloutResult(bool(m.success), failure_reasons(m), m, q_all, planned, tracking,
                              float((len(q_all) - 1) * self.tracker.mpc.dt), cpu, ref_jl, smooth, reward, sid)
 

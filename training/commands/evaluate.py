@@ -41,14 +41,12 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from planner.control import ChunkTracker, MPCSettings
     from training.data_source import open_split
     from training.errors import TrainingError
     from training.eval_plots import plot_rates, plot_rollouts
     from training.evaluate import (EXEC_COLUMNS, default_to_world, evaluate_policy, executed_rollout_fn, expert_policy,
                                    load_policy, results_table, time_inference, write_results_csv, write_rollouts_csv)
     from training.rollout import RolloutRunner
-    from planner.robot.model import load_robot
 
     cfg = _config(args)
     if cfg.max_tasks < 0:
@@ -65,12 +63,8 @@ def run(args: argparse.Namespace) -> int:
         raise TrainingError(f"none of the evaluation splits {list(cfg.splits)} is in {root}")
     if not args.checkpoints and not cfg.expert:
         raise TrainingError("nothing to evaluate: give checkpoints or leave the expert row on")
-    stats_path = root / "stats.json"
-    norm = json.loads(stats_path.read_text()).get("reward_normalization") if stats_path.is_file() else None
-    robot = load_robot()
-    tracker = ChunkTracker(robot, MPCSettings(rate_hz=cfg.controller_rate_hz, horizon=cfg.controller_horizon))
-    runner = RolloutRunner(args.scenes or root / "scenes", robot, replan_every=cfg.replan_every, max_chunks=cfg.max_chunks,
-                           reward_norm=norm, horizon=int(manifest.get("dims", {}).get("H", 50)), tracker=tracker)
+    runner = RolloutRunner.for_dataset(root, cfg, args.scenes)
+    tracker = runner.tracker
     policies = ([expert_policy()] if cfg.expert else []) + [load_policy(c, cfg.seed) for c in args.checkpoints]
     sources = {s: open_split(root, s, cfg.batch_size, shuffle=False)[1] for s in splits}
     to_world = default_to_world()
@@ -81,17 +75,12 @@ def run(args: argparse.Namespace) -> int:
         first = next(iter(sources[splits[0]](0)))
         row = {"name": pol.name, "label": pol.label, "splits": {}, "time_s": time_inference(pol, first, cfg.timing_repeats)}
         for split, src in sources.items():
-            bar = tqdm(desc=f"{pol.label} / {split}", unit="rollout", leave=False)
-
-            def counted(r_fn=fn, bar=bar):
-                def f(*a):
-                    out = r_fn(*a)
+            with tqdm(desc=f"{pol.label} / {split}", unit="rollout", leave=False) as bar:
+                def counted(*a, bar=bar):
                     bar.update(1)
-                    return out
-                return f
+                    return fn(*a)
 
-            row["splits"][split], per_task[(pol.name, split)] = evaluate_policy(pol, src(0), counted(), to_world, cfg.max_tasks)
-            bar.close()
+                row["splits"][split], per_task[(pol.name, split)] = evaluate_policy(pol, src(0), counted, to_world, cfg.max_tasks)
             m = row["splits"][split]
             print(f"{pol.label} / {split}: {m['tasks']} tasks, success {m['success']:.1f} %, collision {m['collision']:.1f} %, "
                   f"failures {m['failures'] or 'none'}")

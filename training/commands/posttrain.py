@@ -49,17 +49,9 @@ def run(args: argparse.Namespace) -> int:
     held_out = [b for _, b in zip(range(pc.eval_batches), seen(0))]  # fixed held-out seen batches
     scenes = Path(args.scenes) if args.scenes else Path(args.dataset) / "scenes"
     if scenes.is_dir():
-        import json
-
-        from planner.control import ChunkTracker, MPCSettings
-        from planner.robot.model import load_robot
         from training.rollout import RolloutRunner
 
-        ev = cfg.evaluate
-        stats = Path(args.dataset) / "stats.json"
-        robot = load_robot()
-        runner = RolloutRunner(scenes, robot, reward_norm=json.loads(stats.read_text()).get("reward_normalization") if stats.is_file() else None,
-                               tracker=ChunkTracker(robot, MPCSettings(rate_hz=ev.controller_rate_hz, horizon=ev.controller_horizon)))
+        runner = RolloutRunner.for_dataset(args.dataset, cfg.evaluate, scenes)
         hook = executed_eval_hook(runner, held_out)
         print(f"evaluation curves: executed rollouts of {sum(len(b['obs_state']) for b in held_out)} seen tasks every {pc.eval_every} updates")
     else:

@@ -65,8 +65,6 @@ def _eval_hook(args, cfg):
 
     import torch
 
-    from planner.control import ChunkTracker, MPCSettings
-    from planner.robot.model import load_robot
     from training.data_source import open_split
     from training.errors import TrainingError
     from training.evaluate import Policy, default_to_world, evaluate_policy, executed_rollout_fn
@@ -84,9 +82,7 @@ def _eval_hook(args, cfg):
     if not scenes.is_dir():
         print(f"no scene store at {scenes}: curves.png has the validation loss only (nothing is executed)")
         return val
-    robot = load_robot()
-    runner = RolloutRunner(scenes, robot, tracker=ChunkTracker(robot, MPCSettings(rate_hz=ev.controller_rate_hz,
-                                                                                    horizon=ev.controller_horizon)))
+    runner = RolloutRunner.for_dataset(args.dataset, ev, scenes)
     n = sum(len(b["obs_state"]) for b in fixed)
     print(f"every {pc.eval_every} steps: validation loss and executed success on {n} seen tasks")
 
