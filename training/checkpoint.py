@@ -61,11 +61,16 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> dict[str, Any]
 
 
 def config_of(blob: dict[str, Any]) -> TrainingConfig:
-    return TrainingConfig.from_dict(blob["config"], "checkpoint config")
+    cfg = blob["config"]
+    if "prediction" not in cfg.get("model", {}):  # written before these keys existed: v head, no chunk head
+        cfg = {**cfg, "model": {**cfg["model"], "prediction": "velocity", "chunk_head": False}}
+    return TrainingConfig.from_dict(cfg, "checkpoint config")
 
 
-def flow_policy_from(blob: dict[str, Any], key: str = "flow") -> FlowPolicy:
-    """Rebuild the flow policy stored under ``modules[key]`` (normalisation buffers included)."""
+def flow_policy_from(blob: dict[str, Any], key: str | None = None) -> FlowPolicy:
+    """Rebuild the flow policy stored under ``modules[key]`` (normalisation buffers included).
+    Default: the weights' moving average ``flow_ema`` when pretraining kept one, else ``flow``."""
+    key = key or ("flow_ema" if "flow_ema" in blob["modules"] else "flow")
     sd = blob["modules"][key]
     policy = FlowPolicy(config_of(blob).model, sd["action_mean"], sd["action_std"])
     policy.load_state_dict(sd)

@@ -21,6 +21,7 @@ from training.errors import ConfigError
 HORIZON = 50  # H, waypoints per chunk (Appendix C)
 ACTION_DIM = 9  # d = d_w: x, y, theta + six Z1 joints
 GOAL_DIM = 3 + 4 + 3 * 4  # obs_goal: pos, quat_wxyz, G = 4 goal points
+PREDICTIONS = ("data", "velocity")  # ModelConfig.prediction
 
 
 @dataclass
@@ -37,8 +38,17 @@ class ModelConfig:
     flow_layers: int = 4
     critic_layers: int = 2
     steer_layers: int = 2
+    # What the flow network's head predicts; the loss is the paper's velocity loss either way.
+    # "data": the clean chunk a_1, turned into the velocity (a_1_hat - a_t) / (1 - t) (x-prediction,
+    # as in JiT, Li & He 2025); "velocity": v directly. docs/DECISIONS.md, "Flow parameterization".
+    prediction: str = "data"
+    # A whole-chunk head: an MLP from the conditioning (+ flow time) to all 50 x 9 outputs, added to the
+    # per-token head. Memorizes goal -> end pose ~3x more precisely at equal steps (docs/DECISIONS.md).
+    chunk_head: bool = True
 
     def __post_init__(self) -> None:
+        if self.prediction not in PREDICTIONS:
+            raise ConfigError(f"model.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
         if len(self.stage_points) != len(self.stage_dims):
             raise ConfigError(f"model: stage_points {self.stage_points} and stage_dims {self.stage_dims} differ in length")
         if self.sampling not in ("fps", "grid"):
@@ -69,9 +79,25 @@ class PretrainConfig:
     ckpt_every: int = 1000
     eval_every: int = 0  # > 0: every this many steps, validation flow loss + executed success (curves.png, flow_best.pt)
     eval_batches: int = 2  # seen batches (fixed) for the validation loss and the executed rollouts
+    # Paper silent on both (docs/DECISIONS.md, "Training that fits"): "constant" is the paper's lr
+    # throughout; "cosine" decays lr to lr * min_lr_ratio over max_steps after warmup_steps.
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+    min_lr_ratio: float = 0.01
+    ema_decay: float = 0.0  # > 0: the checkpoint's policy is an exponential moving average of the weights
+    max_minutes: float = 0.0  # > 0: stop after this much wall time; the cosine decays over whichever ends first
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError(f"pretrain.lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+        if self.lr_schedule == "cosine" and self.max_steps < 1:
+            raise ConfigError("pretrain.lr_schedule = 'cosine' needs pretrain.max_steps > 0 (the length it decays over)")
+        if self.max_minutes < 0:
+            raise ConfigError(f"pretrain.max_minutes must be >= 0, got {self.max_minutes}")
+        if self.warmup_steps < 0 or not 0.0 <= self.min_lr_ratio <= 1.0 or not 0.0 <= self.ema_decay < 1.0:
+            raise ConfigError(f"pretrain: warmup_steps {self.warmup_steps} must be >= 0, min_lr_ratio {self.min_lr_ratio} "
+                              f"in [0, 1], ema_decay {self.ema_decay} in [0, 1)")
         if self.eval_every < 0 or self.eval_batches < 1:
             raise ConfigError(f"pretrain: eval_every {self.eval_every} must be >= 0 and eval_batches {self.eval_batches} >= 1")
         if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.euler_steps < 1:
@@ -162,11 +188,30 @@ class EvaluateConfig:
 
 
 @dataclass
+class RuntimeConfig:
+    """Where the networks run (``training.runtime``); the paper's GPU run and a CPU run differ here."""
+
+    device: str = "auto"  # "auto" (CUDA when present, else CPU), "cpu", "cuda" or "cuda:N"
+    amp: str = "auto"  # "auto" (bf16 autocast on CUDA, fp32 on CPU), "bf16" or "off"
+    num_workers: int = 0  # DataLoader worker processes reading shards (0: the training process)
+    threads: int = 0  # torch CPU threads (0: torch's default, every core)
+
+    def __post_init__(self) -> None:
+        if self.amp not in ("auto", "bf16", "off"):
+            raise ConfigError(f"runtime.amp must be 'auto', 'bf16' or 'off', got {self.amp!r}")
+        if not (self.device in ("auto", "cpu", "cuda") or (self.device.startswith("cuda:") and self.device[5:].isdigit())):
+            raise ConfigError(f"runtime.device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {self.device!r}")
+        if self.num_workers < 0 or self.threads < 0:
+            raise ConfigError(f"runtime: num_workers {self.num_workers} and threads {self.threads} must be >= 0")
+
+
+@dataclass
 class TrainingConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     posttrain: PosttrainConfig = field(default_factory=PosttrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (tuples kept) for checkpoints; ``from_dict`` inverts it."""

@@ -90,7 +90,7 @@ def method_policy(method, name: str, t: int | None = None) -> Policy:
 
     @torch.no_grad()
     def act(batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        a = method.flow.unnormalize(method.policy_action(batch, t=t))
+        a = method.flow.unnormalize(method.policy_action(batch, t=t)).float().to(batch["obs_state"].device)
         a[:, 0, :3] = 0.0
         a[:, 0, 3:] = batch["obs_state"].float()
         return a
@@ -172,6 +172,44 @@ def evaluate_policy(policy: Policy, batches: Iterable[dict[str, Any]], rollout_f
     return aggregate(results), results
 
 
+def paired_success_difference(a: list[bool], b: list[bool], n_boot: int = 4000, seed: int = 0) -> tuple[float, float, float]:
+    """Success of ``a`` minus ``b`` on the same tasks (percentage points) with a 95 % paired
+    bootstrap interval over tasks: the comparison the paper's ordering is a claim about."""
+    x = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if len(x) == 0:
+        return (float("nan"),) * 3
+    rng = np.random.default_rng(seed)
+    boots = x[rng.integers(0, len(x), size=(n_boot, len(x)))].mean(axis=1)
+    lo, hi = np.percentile(boots, [2.5, 97.5])
+    return 100 * float(x.mean()), 100 * float(lo), 100 * float(hi)
+
+
+def comparison_table(per_task: dict[tuple[str, str], list[Any]], labels: dict[str, str], splits: tuple[str, ...],
+                     reference: str = "base_flow") -> str:
+    """Markdown: per method and split, success with its 95 % Wilson interval and the paired
+    difference to ``reference`` on the same tasks (bootstrap 95 % interval). Empty without a reference."""
+    from training.rollout import wilson_interval
+
+    methods = list(dict.fromkeys(m for m, _ in per_task))
+    if reference not in methods:
+        return ""
+    lines = ["| Method | split | tasks | Succ. (%) [95 % CI] | vs " + labels.get(reference, reference) + " (points) [95 % CI] |",
+             "|---|---|---|---|---|"]
+    for m in methods:
+        for s in splits:
+            rs, ref = per_task.get((m, s)), per_task.get((reference, s))
+            if not rs:
+                continue
+            k, n = sum(r.success for r in rs), len(rs)
+            lo, hi = wilson_interval(k, n)
+            diff = "-"
+            if m != reference and ref and [r.episode_id for r in ref] == [r.episode_id for r in rs]:
+                d, dlo, dhi = paired_success_difference([r.success for r in rs], [r.success for r in ref])
+                diff = f"{d:+.0f} [{dlo:+.0f}, {dhi:+.0f}]"
+            lines.append(f"| {labels.get(m, m)} | {s} | {n} | {100 * k / n:.0f} [{lo:.0f}, {hi:.0f}] | {diff} |")
+    return "\n".join(lines)
+
+
 def time_inference(policy: Policy, batch: dict[str, torch.Tensor], repeats: int) -> float:
     """Mean seconds per chunk for one observation (row 0 of ``batch``), after one warm-up call;
     NaN for the expert (its chunks are read, not produced)."""
@@ -220,7 +258,7 @@ def write_results_csv(results: list[dict[str, Any]], path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     metric_keys = [k for k, _ in COLUMNS] + [k for k, _ in EXEC_COLUMNS]
-    keys = ["method", "label", "split", "tasks"] + metric_keys + ["failures", "time_s"]
+    keys = ["method", "label", "split", "tasks"] + metric_keys + ["success_ci95_lo", "success_ci95_hi", "failures", "time_s"]
     with path.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
@@ -229,6 +267,7 @@ def write_results_csv(results: list[dict[str, Any]], path: str | Path) -> Path:
                 fails = m.get("failures", {})
                 w.writerow({"method": r["name"], "label": r["label"], "split": split, "time_s": r["time_s"],
                             "failures": ";".join(f"{k}:{v}" for k, v in fails.items()),
+                            "success_ci95_lo": m.get("success_ci95", ("", ""))[0], "success_ci95_hi": m.get("success_ci95", ("", ""))[1],
                             **{k: m.get(k, "") for k in ["tasks"] + metric_keys}})
     return path
 

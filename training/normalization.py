@@ -50,7 +50,7 @@ def streaming_stats(batches: Iterable[dict[str, torch.Tensor]]) -> tuple[np.ndar
     s1 = np.zeros(ACTION_DIM)
     s2 = np.zeros(ACTION_DIM)
     for batch in batches:
-        a = batch["action_local"].double().reshape(-1, ACTION_DIM).numpy()
+        a = batch["action_local"].detach().cpu().double().reshape(-1, ACTION_DIM).numpy()
         n += a.shape[0]
         s1 += a.sum(0)
         s2 += np.square(a).sum(0)

@@ -9,6 +9,7 @@ the (epoch, batch-in-epoch, step) position, so ``resume=True`` continues exactly
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable, Iterable
@@ -23,6 +24,7 @@ from training.checkpoint import config_of, flow_policy_from, load_checkpoint, sa
 from training.configs import ACTION_DIM, HORIZON, TrainingConfig
 from training.errors import TrainingError
 from training.models.flow_policy import FlowPolicy, logit_normal_time
+from training.runtime import Runtime
 
 BatchSource = Callable[[int], Iterable[dict[str, torch.Tensor]]]  # epoch -> batches of that epoch
 #: (policy in eval mode, step) -> figures for the learning curve, e.g. {"val_loss", "success"}
@@ -40,9 +42,9 @@ def validation_loss_hook(batches: list[dict[str, torch.Tensor]], cfg: TrainingCo
         gen = torch.Generator().manual_seed(cfg.pretrain.seed + 1)
         total, n = 0.0, 0
         for b in batches:
-            a1 = policy.normalize(b["action_local"].float())
-            a0 = torch.randn(a1.shape, generator=gen)
-            t = logit_normal_time(a1.shape[0], cfg.pretrain.time_mu, cfg.pretrain.time_sigma, generator=gen)
+            a1 = policy.normalize(b["action_local"].float().to(policy.device))
+            a0 = torch.randn(a1.shape, generator=gen).to(policy.device)
+            t = logit_normal_time(a1.shape[0], cfg.pretrain.time_mu, cfg.pretrain.time_sigma, generator=gen).to(policy.device)
             total += float(policy.flow_loss(policy.encode(b), a1, a0, t).sum())
             n += a1.shape[0]
         return {"val_loss": total / max(n, 1)}
@@ -53,7 +55,8 @@ def validation_loss_hook(batches: list[dict[str, torch.Tensor]], cfg: TrainingCo
 def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
              action_stats: tuple[np.ndarray, np.ndarray] | None = None, stats_source: str = "given",
              resume: bool = False, meta: dict[str, Any] | None = None, progress: bool = True,
-             log: Callable[[str], None] = print, eval_hook: EvalHook | None = None) -> dict[str, Any]:
+             log: Callable[[str], None] = print, eval_hook: EvalHook | None = None,
+             runtime: Runtime | None = None) -> dict[str, Any]:
     """Train the flow policy; returns ``{"checkpoint", "step", "losses", "curve"}`` (losses per step).
 
     With ``pretrain.eval_every > 0`` and an ``eval_hook``, every ``eval_every`` steps the hook's
@@ -61,19 +64,23 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
     evaluation are appended to ``curves.csv``, ``curves.png`` is redrawn, and ``flow_best.pt``
     keeps the checkpoint with the best success (ties: the lower validation loss).
 
-    ``action_stats`` (mean [9], std [9]) must be given for a fresh run; on resume they come from
+    ``runtime`` (default: ``cfg.runtime`` resolved) puts the policy on its device; batches are
+    moved there as they arrive. ``action_stats`` (mean [9], std [9]) must be given for a fresh run; on resume they come from
     the checkpoint (and the checkpoint's config replaces ``cfg``, like nanoGPT's resume).
     """
     out_dir = Path(out_dir)
     ckpt_path = out_dir / CKPT_NAME
     step = epoch = batch_in_epoch = 0
+    minutes_before = 0.0  # wall time of the run before a resume (for max_minutes)
     if resume:
         blob = load_checkpoint(ckpt_path, kind="flow")
         # the network comes from the file; the budget (epochs, max_steps, logging) from ``cfg``,
         # so a finished run can be extended by resuming with a larger max_steps
-        cfg = TrainingConfig(model=config_of(blob).model, pretrain=cfg.pretrain, posttrain=cfg.posttrain, evaluate=cfg.evaluate)
-        policy = flow_policy_from(blob)
+        cfg = TrainingConfig(model=config_of(blob).model, pretrain=cfg.pretrain, posttrain=cfg.posttrain, evaluate=cfg.evaluate,
+                             runtime=cfg.runtime)
+        policy = flow_policy_from(blob, "flow")
         step, epoch, batch_in_epoch = (blob["state"][k] for k in ("step", "epoch", "batch_in_epoch"))
+        minutes_before = float(blob["state"].get("minutes", 0.0))
         meta = {**blob["meta"], **(meta or {})}
         log(f"resuming {ckpt_path} at step {step} (epoch {epoch}, batch {batch_in_epoch})")
     else:
@@ -82,16 +89,24 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
         policy = FlowPolicy(cfg.model, torch.as_tensor(action_stats[0]), torch.as_tensor(action_stats[1]))
         meta = {**(meta or {}), "action_stats_source": stats_source}
     pc = cfg.pretrain
+    rt = runtime or Runtime(cfg.runtime)
+    policy.to(rt.device)
     torch.manual_seed(pc.seed + step)  # a resumed run draws fresh (but reproducible) noise
     opt = torch.optim.Adam(policy.parameters(), lr=pc.lr, betas=pc.betas, weight_decay=pc.weight_decay, foreach=True)
     if resume:
         opt.load_state_dict(blob["optimizers"]["flow"])
+    ema = None
+    if pc.ema_decay > 0:
+        ema = (flow_policy_from(blob, "flow_ema") if resume and "flow_ema" in blob["modules"] else copy.deepcopy(policy))
+        ema.to(rt.device).eval().requires_grad_(False)
     n_params = sum(p.numel() for p in policy.parameters())
-    log(f"flow policy: {n_params / 1e6:.2f} M parameters, batch {pc.batch_size}, lr {pc.lr}")
+    log(f"flow policy: {n_params / 1e6:.2f} M parameters, batch {pc.batch_size}, lr {pc.lr}, on {rt.describe()}")
 
     def checkpoint(path: Path = ckpt_path) -> None:
-        save_checkpoint(path, kind="flow", config=cfg, modules={"flow": policy}, optimizers={"flow": opt},
-                        state={"step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch}, meta=meta)
+        modules = {"flow": policy} if ema is None else {"flow": policy, "flow_ema": ema}
+        save_checkpoint(path, kind="flow", config=cfg, modules=modules, optimizers={"flow": opt},
+                        state={"step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch,
+                               "minutes": minutes_before + (time.perf_counter() - t0) / 60.0}, meta=meta)
 
     from training.posttrain.curve import RewardCurve
 
@@ -101,7 +116,7 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
     def evaluate() -> None:
         nonlocal best
         policy.eval()
-        figs = dict(eval_hook(policy, step))
+        figs = dict(eval_hook(policy if ema is None else ema, step))
         policy.train()
         recent = losses[-pc.eval_every:] or [float("nan")]
         success = figs.pop("success", float("nan"))
@@ -121,18 +136,23 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
         for i, batch in enumerate(batches(epoch)):
             if i < batch_in_epoch:  # resumed mid-epoch: skip what this epoch already trained on
                 continue
-            feat = policy.encode(batch)
+            batch = rt.to(batch)
             a1 = policy.normalize(batch["action_local"].float())  # [B, 50, 9]
             a0 = torch.randn_like(a1)
-            t = logit_normal_time(a1.shape[0], pc.time_mu, pc.time_sigma)
-            loss = policy.flow_loss(feat, a1, a0, t).mean()
+            t = logit_normal_time(a1.shape[0], pc.time_mu, pc.time_sigma, device=rt.device)
+            with rt.autocast():
+                loss = policy.flow_loss(policy.encode(batch), a1, a0, t).float().mean()
             if not math.isfinite(loss.item()):
                 raise FloatingPointError(f"flow loss is {loss.item()} at step {step}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if pc.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(policy.parameters(), pc.grad_clip)
+            for group in opt.param_groups:
+                group["lr"] = learning_rate(pc, step, (time.perf_counter() - t0) / 60.0 + minutes_before)
             opt.step()
+            if ema is not None:
+                update_ema(ema, policy, pc.ema_decay)
             step += 1
             batch_in_epoch = i + 1
             losses.append(loss.item())
@@ -147,6 +167,10 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             if pc.max_steps and step >= pc.max_steps:
                 done = True
                 break
+            if pc.max_minutes and (time.perf_counter() - t0) / 60.0 + minutes_before >= pc.max_minutes:
+                log(f"stopping at step {step}: pretrain.max_minutes = {pc.max_minutes:g} reached")
+                done = True
+                break
         else:
             epoch, batch_in_epoch = epoch + 1, 0
     bar.close()
@@ -154,6 +178,29 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
     if not losses and step == 0:
         raise TrainingError("the il split gave no batches: nothing to train on")
     return {"checkpoint": ckpt_path, "step": step, "losses": losses, "curve": curve.path if curve.rows else None}
+
+
+def learning_rate(pc, step: int, minutes: float = 0.0) -> float:
+    """The lr of optimizer step ``step`` (0-based): linear warm-up, then constant or cosine to
+    ``lr * min_lr_ratio`` at ``max_steps``, or at ``max_minutes`` of wall time if that comes first
+    (a time-budgeted run on a shared machine still ends at the low lr)."""
+    if pc.warmup_steps and step < pc.warmup_steps:
+        return pc.lr * (step + 1) / pc.warmup_steps
+    if pc.lr_schedule == "constant":
+        return pc.lr
+    span = max(pc.max_steps - pc.warmup_steps, 1)
+    frac = min(max(step - pc.warmup_steps, 0) / span, 1.0)
+    if pc.max_minutes:
+        frac = max(frac, min(minutes / pc.max_minutes, 1.0))
+    return pc.lr * (pc.min_lr_ratio + (1.0 - pc.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * frac)))
+
+
+@torch.no_grad()
+def update_ema(ema: FlowPolicy, policy: FlowPolicy, decay: float) -> None:
+    """ema <- decay * ema + (1 - decay) * policy, parameters and floating buffers alike."""
+    e = [t for t in ema.state_dict().values() if t.is_floating_point()]
+    p = [t for t in policy.state_dict().values() if t.is_floating_point()]
+    torch._foreach_lerp_(e, p, 1.0 - decay)
 
 
 def plot_learning_curves(csv_path: str | Path, png_path: str | Path) -> Path:

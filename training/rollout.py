@@ -25,6 +25,8 @@ Appendix A reward of that resampled execution under the dataset's mu / sigma.
 
 from __future__ import annotations
 
+import math
+
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -195,4 +197,16 @@ def aggregate(results: list[RolloutResult]) -> dict[str, Any]:
         "controller_cpu_s": mean([r.controller_cpu_s for r in results]),
         "reward": mean([r.reward for r in results]),
         "failures": dict(sorted(fails.items())),
+        "success_ci95": wilson_interval(sum(r.success for r in results), len(results)),
     }
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate k / n, in percent (sound at k = 0 or k = n,
+    where the normal approximation collapses to a point)."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (100 * max(centre - half, 0.0), 100 * min(centre + half, 1.0))

@@ -91,4 +91,4 @@ def test_configs_load_by_name_from_any_directory(tmp_path, monkeypatch, capsys):
     assert load_config("cpu_small").pretrain.batch_size == 16
     assert load_config("paper").pretrain.batch_size == 256  # Appendix C
     assert main(["pretrain", str(tmp_path), "--config", "nope", "--out", str(tmp_path / "run")]) == 2
-    assert "named configs: ['cpu_small', 'paper']" in capsys.readouterr().err
+    assert "named configs: ['cpu_hour', 'cpu_small', 'paper']" in capsys.readouterr().err

@@ -100,3 +100,36 @@ def test_table_and_csv_formatting(tmp_path):
     path = write_results_csv(results, tmp_path / "r.csv")
     rows = list(csv.DictReader(path.open()))
     assert [r["split"] for r in rows] == ["seen", "unseen"] and float(rows[0]["smoothness"]) == 0.19
+
+
+def test_wilson_interval_known_values():
+    from training.rollout import wilson_interval
+
+    lo, hi = wilson_interval(0, 30)
+    assert lo == 0.0 and abs(hi - 100 * 1.959964**2 / (30 + 1.959964**2)) < 1e-9  # closed form at k = 0: 11.35 %
+    lo, hi = wilson_interval(15, 30)
+    assert abs((lo + hi) / 2 - 50) < 1e-9 and 33.1 < lo < 33.2 and 66.8 < hi < 66.9  # textbook [33.15, 66.85]
+    lo, hi = wilson_interval(30, 30)
+    assert hi == 100.0 and 88 < lo < 89
+
+
+def test_paired_difference_and_comparison_table():
+    from types import SimpleNamespace
+
+    from training.evaluate import comparison_table, paired_success_difference
+
+    same = [True, False] * 10
+    assert paired_success_difference(same, same) == (0.0, 0.0, 0.0)
+    d, lo, hi = paired_success_difference([True] * 20, [False] * 20)
+    assert (d, lo, hi) == (100.0, 100.0, 100.0)
+    d, lo, hi = paired_success_difference([True] * 3 + [False] * 17, [False] * 20)
+    assert d == 15.0 and lo >= 0.0 and hi <= 35.0 and lo < d < hi
+
+    def rs(flags):
+        return [SimpleNamespace(success=f, episode_id=f"e{i}") for i, f in enumerate(flags)]
+
+    per_task = {("base_flow", "seen"): rs([False] * 10), ("rlmm_flow", "seen"): rs([True] * 5 + [False] * 5)}
+    table = comparison_table(per_task, {"base_flow": "Base Flow", "rlmm_flow": "RLMM-Flow"}, ("seen",))
+    assert "| Base Flow | seen | 10 | 0 [0, 28] | - |" in table
+    assert "| RLMM-Flow | seen | 10 | 50 [24, 76] | +50 [" in table
+    assert comparison_table({("rlmm_flow", "seen"): rs([True])}, {}, ("seen",)) == ""  # no reference: no table

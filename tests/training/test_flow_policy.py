@@ -85,3 +85,43 @@ def test_encoder_on_default_point_count_and_samplers():
     def min_gap(p):
         return (torch.cdist(p, p) + 1e9 * torch.eye(len(p))).min()
     assert min_gap(fps) > min_gap(block)
+
+
+class _ConstantHead(torch.nn.Module):
+    """A head that ignores its input and predicts one fixed chunk."""
+
+    def __init__(self, chunk: torch.Tensor):
+        super().__init__()
+        self.chunk = chunk
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.chunk.expand(x.shape[0], -1, -1)
+
+
+def test_data_prediction_head_gives_the_rectified_velocity_and_lands_on_its_prediction():
+    p = _policy()
+    assert p.prediction == "data"  # the default (docs/DECISIONS.md, "Flow parameterization")
+    batch = make_batch(2)
+    feat = p.encode(batch)
+    target = torch.randn(1, 50, 9)
+    p.head = _ConstantHead(target)
+    a_t, t = torch.randn(2, 50, 9), torch.tensor([0.3, 0.9])
+    torch.testing.assert_close(p.velocity(feat, a_t, t), (target - a_t) / (1 - t)[:, None, None])
+    # near t = 1 the divisor is clamped: the velocity stays finite however close t gets
+    assert torch.isfinite(p.velocity(feat, a_t, torch.tensor([1.0, 0.999999]))).all()
+    out = p.decode(feat, torch.randn(2, 50, 9), p.anchor(batch["obs_state"]), steps=20)
+    torch.testing.assert_close(out[:, 1:], target.expand(2, -1, -1)[:, 1:], rtol=1e-5, atol=1e-5)
+    # the loss is still Appendix C's velocity loss; a head predicting a_1 exactly makes it zero
+    a1, a0 = target.expand(2, -1, -1), torch.randn(2, 50, 9)
+    assert p.flow_loss(feat, a1, a0, t).abs().max() < 1e-6
+
+
+def test_velocity_prediction_head_is_the_raw_output():
+    cfg = tiny_config().model
+    cfg.prediction = "velocity"
+    p = FlowPolicy(cfg, torch.zeros(9), torch.ones(9))
+    c = torch.randn(1, 50, 9)
+    p.head = _ConstantHead(c)
+    batch = make_batch(2)
+    out = p.velocity(p.encode(batch), torch.randn(2, 50, 9), torch.tensor([0.1, 0.7]))
+    torch.testing.assert_close(out, c.expand(2, -1, -1))

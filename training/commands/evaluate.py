@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     from training.data_source import open_split
     from training.errors import TrainingError
     from training.eval_plots import plot_rates, plot_rollouts
-    from training.evaluate import (EXEC_COLUMNS, default_to_world, evaluate_policy, executed_rollout_fn, expert_policy,
+    from training.evaluate import (EXEC_COLUMNS, comparison_table, default_to_world, evaluate_policy, executed_rollout_fn, expert_policy,
                                    load_policy, results_table, time_inference, write_results_csv, write_rollouts_csv)
     from training.rollout import RolloutRunner
 
@@ -92,6 +92,11 @@ def run(args: argparse.Namespace) -> int:
     if "real" in splits:  # the paper's Table 2: tasks in real maps, reported on their own
         table = (table + "\n\n## Table 2 layout (real maps)\n\n" if table else "") + results_table(results, ("real",))
     exec_table = results_table(results, splits, EXEC_COLUMNS, time_col=False)
+    compare = comparison_table(per_task, {r["name"]: r["label"] for r in results}, splits)
+    if compare:
+        table += ("\n\n## Success with 95 % intervals, and against Base Flow on the same tasks\n\n" + compare
+                  + "\n\nSuccess intervals: Wilson score. Differences: paired bootstrap over the tasks (4,000 resamples); "
+                  "an interval that contains 0 does not separate the two methods on this many tasks.")
     st = tracker.settings
     proto = (f"one chunk executed to its end" if cfg.max_chunks == 1 else
              f"up to {cfg.max_chunks} chunks, replanning " + (f"every {cfg.replan_every} segments" if cfg.replan_every else "when a chunk ends without success"))

@@ -11,13 +11,14 @@ HELP = "pretrain the point-cloud flow policy on the il split"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset directory (manifest.json, stats.json, shards)")
-    p.add_argument("--config", default="cpu_small", help="run configuration: a TOML path or a name under pipelines/training/ (cpu_small, paper)")
+    p.add_argument("--config", default="cpu_small", help="run configuration: a TOML path or a name under pipelines/training/ (cpu_small, cpu_hour, paper)")
     p.add_argument("--out", required=True, help="run directory; the checkpoint is <out>/flow.pt")
     p.add_argument("--resume", action="store_true", help="continue from <out>/flow.pt")
     p.add_argument("--max-steps", type=int, default=None, help="override pretrain.max_steps")
     p.add_argument("--eval-every", type=int, default=None,
                    help="override pretrain.eval_every: validation loss and executed success on seen every N steps (0: off)")
     p.add_argument("--scenes", default=None, help="scene store for the executed success (default: <dataset>/scenes)")
+    p.add_argument("--device", default=None, help="override runtime.device: auto (CUDA when present), cpu, cuda, cuda:N")
     p.add_argument("--no-progress", action="store_true", help="log lines instead of a progress bar")
 
 
@@ -28,6 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from training.data_source import open_split
     from training.normalization import stats_from_json, streaming_stats
     from training.pretrain import pretrain
+    from training.runtime import Runtime
 
     cfg = load_config(args.config)
     if args.max_steps is not None:
@@ -35,8 +37,16 @@ def run(args: argparse.Namespace) -> int:
     if args.eval_every is not None:
         cfg.pretrain.eval_every = args.eval_every
         cfg.pretrain.__post_init__()
+    if args.device is not None:
+        cfg.runtime.device = args.device
+        cfg.runtime.__post_init__()
+    rt = Runtime(cfg.runtime)
     torch.manual_seed(cfg.pretrain.seed)
-    _, batches = open_split(args.dataset, "il", cfg.pretrain.batch_size, shuffle=True, seed=cfg.pretrain.seed)
+    ds, _ = open_split(args.dataset, "il", cfg.pretrain.batch_size, shuffle=True, seed=cfg.pretrain.seed)
+
+    def batches(epoch: int):
+        return rt.batches(ds, epoch)
+
     stats, source = None, None
     if not args.resume:
         stats = stats_from_json(args.dataset, "il")
@@ -47,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     hook = _eval_hook(args, cfg) if cfg.pretrain.eval_every else None
     out = pretrain(cfg, batches, args.out, action_stats=stats, stats_source=source or "", resume=args.resume,
                    meta={"dataset": str(Path(args.dataset).resolve()), "config_file": args.config},
-                   progress=not args.no_progress, eval_hook=hook)
+                   progress=not args.no_progress, eval_hook=hook, runtime=rt)
     losses = out["losses"]
     if losses:
         k = max(1, len(losses) // 10)

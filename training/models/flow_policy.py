@@ -6,6 +6,17 @@ the dataset's statistics, so noise a_0 ~ N(0, I) and data a_1 are on one scale. 
 50 action tokens (each a waypoint) plus a conditioning token (observation features + flow-time
 embedding) and cross-attends to the encoder's point tokens; it outputs one velocity per token.
 
+By default (``model.prediction = "data"``) the head predicts the clean chunk a_1 and the velocity is
+(a_1_hat - a_t) / (1 - t); the loss is still Appendix C's ||v - (a_1 - a_0)||^2. Why: with a direct
+velocity head the network must reproduce the white noise a_0 inside v (that is the waypoint jitter
+that tripled path lengths), and the logit-normal schedule (mu -1.2) almost never shows it t > 0.8,
+where the last Euler steps run (flow loss 272 at t = 0.95 against 3 at t = 0.2 on an overfit set).
+A data head gets the noise part exactly from a_t, and its last Euler step lands on its own a_1_hat.
+With ``model.chunk_head`` an MLP from the conditioning vector to the whole 50 x 9 chunk is added to
+the per-token head: the end pose is a function of the goal that the per-token path (the goal only
+reaches the tokens as one added vector) learned ~3x less precisely at equal steps (probe: 30 rows,
+3,000 steps, final-waypoint error 5.7 -> 1.7 cm; BENCHMARKS.md "Training that fits").
+
 Sampling (``decode``) is explicit Euler with uniform steps (20 by default) from a_0 = w. The
 observation is encoded once and reused by every step. Row 0 is anchored to the current
 configuration: after each step it is set to the rectified-flow path of a known row,
@@ -23,6 +34,9 @@ from training.models.layers import MLP, Block, sinusoidal_embedding
 from training.models.point_transformer import ObservationEncoder, ObsFeatures
 
 STD_FLOOR = 1e-3  # per-channel std floor, so a (near) constant channel cannot blow up to 1e6
+#: Smallest 1 - t in the data-prediction velocity (a_1_hat - a_t) / (1 - t): the last Euler step
+#: of 20 starts at t = 0.95, so sampling never reaches the clamp; training times beyond it do.
+ONE_MINUS_T_MIN = 0.05
 
 
 def build_encoder(cfg: ModelConfig) -> ObservationEncoder:
@@ -52,12 +66,22 @@ class FlowPolicy(nn.Module):
         self.blocks = nn.ModuleList(Block(D, cfg.heads, cross=True) for _ in range(cfg.flow_layers))
         self.ln_out = nn.LayerNorm(D)
         self.head = nn.Linear(D, ACTION_DIM)
+        self.prediction = cfg.prediction
+        self.chunk_head = None
+        if cfg.chunk_head:  # zero-initialised last layer: training starts from the per-token head alone
+            self.chunk_head = MLP((D, 4 * D, HORIZON * ACTION_DIM))
+            nn.init.zeros_(self.chunk_head[-1].weight)
+            nn.init.zeros_(self.chunk_head[-1].bias)
 
     # --- observation and normalisation -------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        return self.action_mean.device
+
     def encode(self, batch: dict[str, torch.Tensor], prefix: str = "") -> ObsFeatures:
-        """Encode ``batch[prefix + 'obs_*']`` (prefix 'next_' for s')."""
-        return self.encoder(batch[prefix + "obs_points"], batch[prefix + "obs_types"],
-                            batch[prefix + "obs_state"], batch[prefix + "obs_goal"])
+        """Encode ``batch[prefix + 'obs_*']`` (prefix 'next_' for s'), moved to this policy's device."""
+        obs = (batch[prefix + k].to(self.device) for k in ("obs_points", "obs_types", "obs_state", "obs_goal"))
+        return self.encoder(*obs)
 
     def normalize(self, a_local: torch.Tensor) -> torch.Tensor:
         return (a_local - self.action_mean) / self.action_std
@@ -67,6 +91,7 @@ class FlowPolicy(nn.Module):
 
     def anchor(self, obs_state: torch.Tensor) -> torch.Tensor:
         """Normalised row 0, [B, 9]: the current configuration in the local frame, [0, 0, 0, q_arm]."""
+        obs_state = obs_state.to(self.device)
         row0 = torch.cat([torch.zeros_like(obs_state[:, :3]), obs_state], dim=-1).float()
         return self.normalize(row0)
 
@@ -78,7 +103,12 @@ class FlowPolicy(nn.Module):
         ctx = torch.cat([c[:, None], feat.tokens], dim=1)
         for blk in self.blocks:
             x = blk(x, ctx)
-        return self.head(self.ln_out(x))
+        out = self.head(self.ln_out(x))
+        if self.chunk_head is not None:
+            out = out + self.chunk_head(c).view(-1, HORIZON, ACTION_DIM)
+        if self.prediction == "velocity":
+            return out
+        return (out - a_t) / (1.0 - t).clamp_min(ONE_MINUS_T_MIN)[:, None, None]
 
     def flow_loss(self, feat: ObsFeatures, a1: torch.Tensor, a0: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """Per-sample ||v_theta(a_t, t, s) - (a_1 - a_0)||^2 with a_t = (1 - t) a_0 + t a_1 -> [B].
@@ -110,12 +140,15 @@ class FlowPolicy(nn.Module):
     @torch.no_grad()
     def sample_local(self, batch: dict[str, torch.Tensor], w: torch.Tensor | None = None, steps: int = 20,
                      generator: torch.Generator | None = None) -> torch.Tensor:
-        """Start-relative chunk [B, 50, 9] (un-normalised; row 0 exactly [0, 0, 0, q_arm])."""
+        """Start-relative chunk [B, 50, 9] (un-normalised; row 0 exactly [0, 0, 0, q_arm]), on the
+        batch's device. The noise is drawn on the CPU (``generator`` is a CPU generator), so a seed
+        gives the same w on every device."""
         feat = self.encode(batch)
         B = feat.cond.shape[0]
         if w is None:
-            w = torch.randn(B, HORIZON, ACTION_DIM, generator=generator, device=feat.cond.device)
-        a = self.unnormalize(self.decode(feat, w, self.anchor(batch["obs_state"]), steps))
+            w = torch.randn(B, HORIZON, ACTION_DIM, generator=generator)
+        a = self.unnormalize(self.decode(feat, w.to(self.device), self.anchor(batch["obs_state"]), steps))
+        a = a.float().to(batch["obs_state"].device)
         a[:, 0, :3] = 0.0
         a[:, 0, 3:] = batch["obs_state"].float()
         return a

@@ -83,7 +83,7 @@ class SharedLatentSteering(nn.Module):
 
 def rsample(mu: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
     """w_raw = mu + exp(log sigma) * eps, eps ~ N(0, I): differentiable in mu and log sigma."""
-    eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+    eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype).to(mu.device)  # CPU generator: same draws on any device
     return mu + log_std.exp() * eps
 
 

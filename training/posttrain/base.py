@@ -28,6 +28,19 @@ class PosttrainMethod:
         self.steps = cfg.pretrain.euler_steps
         self.gen = torch.Generator().manual_seed(generator_seed)
 
+    @property
+    def device(self) -> torch.device:
+        return self.flow.device
+
+    def to(self, device: torch.device) -> "PosttrainMethod":
+        """Every network of the method (the flow policy, critics, targets, steering) onto ``device``;
+        parameters move in place, so the optimizers built in ``__init__`` keep pointing at them.
+        The random generator stays on the CPU: a seed gives the same draws on every device."""
+        for m in vars(self).values():
+            if isinstance(m, nn.Module):
+                m.to(device)
+        return self
+
     # --- networks and optimizers, for checkpoints ------------------------------------------------
     def modules(self) -> dict[str, nn.Module]:
         raise NotImplementedError
@@ -43,7 +56,7 @@ class PosttrainMethod:
 
     def prior(self, B: int, tokens: int = HORIZON) -> torch.Tensor:
         """w ~ N(0, I) of shape [B, tokens, d_w]."""
-        return torch.randn(B, tokens, ACTION_DIM, generator=self.gen)
+        return torch.randn(B, tokens, ACTION_DIM, generator=self.gen).to(self.device)
 
     @torch.no_grad()
     def decode(self, feat: ObsFeatures, w: torch.Tensor, obs_state: torch.Tensor) -> torch.Tensor:
@@ -106,8 +119,8 @@ class FlowFinetuneMethod(PosttrainMethod):
         pc = self.cfg.pretrain
         self.flow.train()
         a1 = self.flow.normalize(batch["action_local"].float())
-        a0 = torch.randn(a1.shape, generator=self.gen)
-        t = torch.sigmoid(torch.randn(a1.shape[0], generator=self.gen) * pc.time_sigma + pc.time_mu)
+        a0 = torch.randn(a1.shape, generator=self.gen).to(self.device)
+        t = torch.sigmoid(torch.randn(a1.shape[0], generator=self.gen) * pc.time_sigma + pc.time_mu).to(self.device)
         return (weights.detach() * self.flow.flow_loss(feat, a1, a0, t)).mean()
 
     @torch.no_grad()
@@ -116,7 +129,7 @@ class FlowFinetuneMethod(PosttrainMethod):
         """Decode fixed-seed noise, so successive evaluation points compare the same a_0."""
         feat = self.encode(batch) if feat is None else feat
         gen = torch.Generator().manual_seed(self.cfg.evaluate.seed)
-        w = torch.randn(feat.cond.shape[0], HORIZON, ACTION_DIM, generator=gen)
+        w = torch.randn(feat.cond.shape[0], HORIZON, ACTION_DIM, generator=gen).to(self.device)
         return self.decode(feat, w, batch["obs_state"])
 
 

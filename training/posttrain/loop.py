@@ -22,6 +22,7 @@ from training.configs import TrainingConfig
 from training.errors import TrainingError
 from training.posttrain import method_class
 from training.posttrain.curve import EvalHook, RewardCurve, plot_curves
+from training.runtime import Runtime
 
 BatchSource = Callable[[int], Iterable[dict[str, torch.Tensor]]]
 
@@ -45,7 +46,8 @@ def build_method(name: str, cfg: TrainingConfig, flow_blob: dict[str, Any]):
 
 def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batches: BatchSource, out_dir: str | Path,
               *, eval_hook: EvalHook | None = None, resume: bool = False, progress: bool = True,
-              meta: dict[str, Any] | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+              meta: dict[str, Any] | None = None, log: Callable[[str], None] = print,
+              runtime: Runtime | None = None) -> dict[str, Any]:
     """Run ``method_name`` for T updates from the pretrained ``flow_ckpt``; returns the checkpoint
     path, the method object and the per-iteration logs. ``cfg.model`` comes from the flow checkpoint."""
     out_dir = Path(out_dir)
@@ -59,7 +61,9 @@ def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batc
             raise TrainingError(f"{ckpt_path} is a {blob['method']!r} run, not {method_name!r}")
         # networks come from the files; the budget (total_updates, eval/ckpt cadence) from ``cfg``
     torch.manual_seed(cfg.posttrain.seed)
-    method = build_method(method_name, cfg, flow_blob)
+    rt = runtime or Runtime(cfg.runtime)
+    method = build_method(method_name, cfg, flow_blob).to(rt.device)
+    log(f"{method_name} on {rt.describe()}")
     if resume:
         for k, m in method.modules().items():
             m.load_state_dict(blob["modules"][k])
@@ -87,7 +91,7 @@ def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batc
     data = _forever(batches)
     bar = tqdm(total=pc.total_updates, initial=t_done, disable=not progress, desc=f"posttrain {method_name}", unit="upd")
     for t in range(t_done + 1, pc.total_updates + 1):
-        logs = method.update(next(data), t)
+        logs = method.update(rt.to(next(data)), t)  # fp32 (TF32 matmuls on CUDA): critics' targets want it
         if not all(math.isfinite(v) for v in logs.values()):
             raise FloatingPointError(f"{method_name}: non-finite loss at update {t}: {logs}")
         history.append(logs)

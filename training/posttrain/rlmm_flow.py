@@ -96,7 +96,7 @@ class LatentSteeringMethod(PosttrainMethod):
             return logs
         # latent critic by value distillation over q_t = rho N(0, I) + (1 - rho) sg[pi^W_CTF,t]
         with torch.no_grad():
-            from_prior = torch.rand(B, generator=self.gen) < self.rho
+            from_prior = (torch.rand(B, generator=self.gen) < self.rho).to(self.device)
             w = torch.where(from_prior[:, None, None], self.prior(B, self.latent_tokens), self.steered_latent(f, t))
             y_w = self.qa(f, self.decode(f, w, batch["obs_state"]))
         loss_qw = (self.qw(f, w) - y_w).square().mean()
