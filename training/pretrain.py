@@ -24,6 +24,7 @@ from training.checkpoint import config_of, flow_policy_from, load_checkpoint, sa
 from training.configs import ACTION_DIM, HORIZON, TrainingConfig
 from training.errors import TrainingError
 from training.models.flow_policy import FlowPolicy, logit_normal_time
+from training.models.point_transformer import NeighbourCache
 from training.runtime import Runtime
 
 BatchSource = Callable[[int], Iterable[dict[str, torch.Tensor]]]  # epoch -> batches of that epoch
@@ -91,6 +92,7 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
     pc = cfg.pretrain
     rt = runtime or Runtime(cfg.runtime)
     policy.to(rt.device)
+    policy.neighbour_cache = NeighbourCache()  # il observations repeat every epoch
     torch.manual_seed(pc.seed + step)  # a resumed run draws fresh (but reproducible) noise
     opt = torch.optim.Adam(policy.parameters(), lr=pc.lr, betas=pc.betas, weight_decay=pc.weight_decay, foreach=True)
     if resume:

@@ -196,6 +196,9 @@ def aggregate(results: list[RolloutResult]) -> dict[str, Any]:
         "duration_s": mean([r.duration_s for r in results]),
         "controller_cpu_s": mean([r.controller_cpu_s for r in results]),
         "reward": mean([r.reward for r in results]),
+        "ee_pos_error_m": float(np.median([x.ee_pos_error_m for x in m])),
+        # waypoint jitter: std of the base step along the first planned chunk (arc-length data: ~0)
+        "step_std_m": mean([float(np.linalg.norm(np.diff(r.planned[0][:, :2], axis=0), axis=1).std()) for r in results]),
         "failures": dict(sorted(fails.items())),
         "success_ci95": wilson_interval(sum(r.success for r in results), len(results)),
     }

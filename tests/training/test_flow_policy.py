@@ -125,3 +125,27 @@ def test_velocity_prediction_head_is_the_raw_output():
     batch = make_batch(2)
     out = p.velocity(p.encode(batch), torch.randn(2, 50, 9), torch.tensor([0.1, 0.7]))
     torch.testing.assert_close(out, c.expand(2, -1, -1))
+
+
+def test_neighbour_cache_gives_identical_features_and_never_serves_stale_indices():
+    from training.models.point_transformer import NeighbourCache
+
+    torch.manual_seed(0)
+    p = _policy()
+    batch = make_batch(3)
+    batch["episode_id"] = ["a", "b", "c"]
+    plain = p.encode(batch)
+    p.neighbour_cache = NeighbourCache()
+    first, again = p.encode(batch), p.encode(batch)
+    assert len(p.neighbour_cache.store) == 3
+    for f in (first, again):
+        assert torch.equal(f.cond, plain.cond) and torch.equal(f.tokens, plain.tokens)
+    # the same episode id with other points (a replanned observation): recomputed, not reused
+    moved = dict(batch, obs_points=batch["obs_points"] + 0.3 * torch.randn_like(batch["obs_points"]))
+    cached = p.encode(moved)
+    p.neighbour_cache = None
+    fresh = p.encode(moved)
+    assert torch.equal(cached.cond, fresh.cond) and len(p.encoder.neighbourhoods(moved["obs_points"])) == 6
+    full = NeighbourCache(max_rows=2)  # too small for the batch: computed, nothing kept
+    p.neighbour_cache = full
+    assert torch.equal(p.encode(batch).cond, plain.cond) and not full.store

@@ -31,7 +31,7 @@ import torch.nn as nn
 
 from training.configs import ACTION_DIM, GOAL_DIM, HORIZON, ModelConfig
 from training.models.layers import MLP, Block, sinusoidal_embedding
-from training.models.point_transformer import ObservationEncoder, ObsFeatures
+from training.models.point_transformer import NeighbourCache, ObservationEncoder, ObsFeatures
 
 STD_FLOOR = 1e-3  # per-channel std floor, so a (near) constant channel cannot blow up to 1e6
 #: Smallest 1 - t in the data-prediction velocity (a_1_hat - a_t) / (1 - t): the last Euler step
@@ -67,6 +67,7 @@ class FlowPolicy(nn.Module):
         self.ln_out = nn.LayerNorm(D)
         self.head = nn.Linear(D, ACTION_DIM)
         self.prediction = cfg.prediction
+        self.neighbour_cache: NeighbourCache | None = None  # not a module state: never saved
         self.chunk_head = None
         if cfg.chunk_head:  # zero-initialised last layer: training starts from the per-token head alone
             self.chunk_head = MLP((D, 4 * D, HORIZON * ACTION_DIM))
@@ -79,9 +80,14 @@ class FlowPolicy(nn.Module):
         return self.action_mean.device
 
     def encode(self, batch: dict[str, torch.Tensor], prefix: str = "") -> ObsFeatures:
-        """Encode ``batch[prefix + 'obs_*']`` (prefix 'next_' for s'), moved to this policy's device."""
-        obs = (batch[prefix + k].to(self.device) for k in ("obs_points", "obs_types", "obs_state", "obs_goal"))
-        return self.encoder(*obs)
+        """Encode ``batch[prefix + 'obs_*']`` (prefix 'next_' for s'), moved to this policy's device.
+        With ``self.neighbour_cache`` set and episode ids in the batch, the encoder's neighbour
+        indices are computed once per observation and reused (training loops set it)."""
+        pts, types, state, goal = (batch[prefix + k].to(self.device) for k in ("obs_points", "obs_types", "obs_state", "obs_goal"))
+        nbrs = None
+        if self.neighbour_cache is not None and "episode_id" in batch:
+            nbrs = self.neighbour_cache.get(self.encoder, pts, [prefix + str(e) for e in batch["episode_id"]])
+        return self.encoder(pts, types, state, goal, nbrs)
 
     def normalize(self, a_local: torch.Tensor) -> torch.Tensor:
         return (a_local - self.action_mean) / self.action_std

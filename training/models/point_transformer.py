@@ -120,13 +120,20 @@ class SetAbstraction(nn.Module):
         self.mlp = MLP((in_dim + 3, out_dim, out_dim))
         self.ln = nn.LayerNorm(out_dim)
 
-    def forward(self, xyz: torch.Tensor, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    @torch.no_grad()
+    def indices(self, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(centre indices [B, m], their k nearest inputs [B, m, k]): functions of the points alone."""
         if self.sampling == "fps":
             idx = farthest_point_sample(xyz.detach(), self.m)
         else:
             idx = grid_sample(xyz, self.m, self.voxel_m)
+        return idx, knn(gather(xyz, idx), xyz, self.k)
+
+    def forward(self, xyz: torch.Tensor, feat: torch.Tensor, idx: torch.Tensor | None = None,
+                nbr: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        if idx is None or nbr is None:
+            idx, nbr = self.indices(xyz)
         centres = gather(xyz, idx)  # [B, m, 3]
-        nbr = knn(centres, xyz, self.k)  # [B, m, k]
         rel = gather(xyz, nbr) - centres[:, :, None]
         h = self.mlp(torch.cat([rel, gather(feat, nbr)], dim=-1)).amax(dim=2)
         return centres, self.ln(h)
@@ -175,15 +182,67 @@ class ObservationEncoder(nn.Module):
         self.fuse = MLP((3 * width, 2 * width, width))
         self.ln = nn.LayerNorm(width)
 
+    @torch.no_grad()
+    def neighbourhoods(self, obs_points: torch.Tensor) -> list[torch.Tensor]:
+        """Every index the forward pass needs, per stage: centres, their input neighbours and the
+        centres' own neighbours. They depend on the points only (no weights, no gradients), so a
+        training loop can compute them once per observation (``NeighbourCache``); on this CPU
+        the top-k searches were 20 % of a cpu_small step."""
+        xyz, out = obs_points.float(), []
+        for sa in self.stages:
+            idx, nbr = sa.indices(xyz)
+            xyz = gather(xyz, idx)
+            out += [idx, nbr, knn(xyz, xyz, self.knn_k)]
+        return out
+
     def forward(self, obs_points: torch.Tensor, obs_types: torch.Tensor, obs_state: torch.Tensor,
-                obs_goal: torch.Tensor) -> ObsFeatures:
-        """obs_points [B, N, 3] robot frame, obs_types [B, N] int64, obs_state [B, 6], obs_goal [B, 19]."""
+                obs_goal: torch.Tensor, nbrs: list[torch.Tensor] | None = None) -> ObsFeatures:
+        """obs_points [B, N, 3] robot frame, obs_types [B, N] int64, obs_state [B, 6], obs_goal [B, 19];
+        ``nbrs``: ``neighbourhoods(obs_points)`` if already known (same result, less work)."""
         xyz = obs_points.float()
         feat = self.point_in(xyz) + self.type_emb(obs_types.long().clamp(0, NUM_POINT_TYPES - 1))
-        for sa, pt in zip(self.stages, self.blocks):
-            xyz, feat = sa(xyz, feat)
-            feat = pt(xyz, feat, knn(xyz, xyz, self.knn_k))
+        nbrs = nbrs if nbrs is not None else self.neighbourhoods(xyz)
+        for i, (sa, pt) in enumerate(zip(self.stages, self.blocks)):
+            idx, nbr, own = nbrs[3 * i: 3 * i + 3]
+            xyz, feat = sa(xyz, feat, idx, nbr)
+            feat = pt(xyz, feat, own)
         tokens = self.token_out(feat) + self.token_pos(xyz)  # [B, M, D]
         cond = self.fuse(torch.cat([tokens.amax(dim=1), self.state_in(obs_state.float()),
                                     self.goal_in(obs_goal.float())], dim=-1))
         return ObsFeatures(tokens=tokens, cond=self.ln(cond))
+
+
+class NeighbourCache:
+    """``neighbourhoods`` per observation, kept across epochs.
+
+    The key is the caller's id (prefix + episode id) plus a fingerprint of the points themselves
+    (a fixed random projection, float64), so an observation rebuilt under the same episode id,
+    e.g. when a rollout replans from where the robot stopped, is never served stale indices.
+
+    Stored as int32 on the CPU (about 40 kB per observation for cpu_small, 100 kB for the paper's
+    encoder); ``max_rows`` bounds the memory: when full, new observations are computed, not kept.
+    """
+
+    def __init__(self, max_rows: int = 100_000):
+        self.max_rows = max_rows
+        self.store: dict[str, list[torch.Tensor]] = {}
+        self._proj: dict[int, torch.Tensor] = {}
+
+    def fingerprints(self, points: torch.Tensor) -> list[str]:
+        n = points.shape[1]
+        if n not in self._proj:
+            self._proj[n] = torch.randn(n, 3, generator=torch.Generator().manual_seed(n), dtype=torch.float64)
+        fp = (points.detach().cpu().double() * self._proj[n]).sum(dim=(1, 2))
+        return [f"{float(x):.12e}" for x in fp]
+
+    def get(self, encoder: "ObservationEncoder", points: torch.Tensor, ids: list[str]) -> list[torch.Tensor]:
+        keys = [f"{i}:{f}" for i, f in zip(ids, self.fingerprints(points))]
+        missing = [i for i, k in enumerate(keys) if k not in self.store]
+        if len(self.store) + len(missing) > self.max_rows:  # full: compute, keep nothing
+            return encoder.neighbourhoods(points)
+        if missing:
+            fresh = encoder.neighbourhoods(points[missing])
+            for j, i in enumerate(missing):
+                self.store[keys[i]] = [t[j].to("cpu", torch.int32) for t in fresh]
+        return [torch.stack([self.store[k][n] for k in keys]).to(points.device, torch.long)
+                for n in range(len(self.store[keys[0]]))]

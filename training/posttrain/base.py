@@ -12,7 +12,7 @@ import torch.nn as nn
 
 from training.configs import ACTION_DIM, HORIZON, TrainingConfig
 from training.models.flow_policy import FlowPolicy
-from training.models.point_transformer import ObsFeatures
+from training.models.point_transformer import NeighbourCache, ObsFeatures
 
 
 class PosttrainMethod:
@@ -26,6 +26,7 @@ class PosttrainMethod:
         for p in flow.encoder.parameters():
             p.requires_grad_(False)
         self.steps = cfg.pretrain.euler_steps
+        flow.neighbour_cache = NeighbourCache()  # s and s' of D_RL repeat every epoch
         self.gen = torch.Generator().manual_seed(generator_seed)
 
     @property
