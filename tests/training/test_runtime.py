@@ -61,3 +61,15 @@ def test_loader_workers_give_the_same_rows(tmp_path):
     plain = ids(Runtime(RuntimeConfig(device="cpu", num_workers=0)).batches(ds, 0))
     workers = ids(Runtime(RuntimeConfig(device="cpu", num_workers=2)).batches(ds, 0))
     assert plain == workers and len(plain) == 32
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_cli_device_flag_without_a_gpu_is_one_line(tmp_path, capsys):
+    from training.cli import main
+
+    rc = main(["pretrain", str(tmp_path), "--out", str(tmp_path / "run"), "--device", "cuda"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "no CUDA device" in err[0], err
+    rc = main(["pretrain", str(tmp_path), "--out", str(tmp_path / "run"), "--device", "gpu0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "runtime.device" in err[0], err
