@@ -1,0 +1,264 @@
+"""Running the benchmark: every planner on the same tasks, every trajectory judged the same way.
+
+Planners (one letter each on the command line):
+
+* ``a``: the expert, ``planner.plan(scene, task, "converged")`` (front end + IPOPT);
+* ``b``: its front end alone (the hybrid A* + IK-blend guess used as the trajectory);
+* ``c``: OMPL RRT-Connect + ``simplifySolution`` in Reeds-Shepp x R^6 (``peers.py``);
+* ``d``, ``e``: OMPL BIT* (path-length objective) at a short and a long budget.
+
+Why one judge for all: each planner's trajectory becomes what the dataset would store,
+the 50-waypoint arc-length chunk (``datagen.chunks.resample`` at float32, as
+``datagen.generate.rows.make_chunk``), and is labelled on it by ``planner.quality.label``;
+"converged" is the expert's IPOPT convergence, a peer's exact solution, the front end's
+having found a path.
+
+Feasibility is decided independently of the expert (``feasibility``): a task is feasible
+when BIT* with a long budget, or one of the OMPL peers of the run, finds a path that meets
+Appendix B. Without it,
+"feasible" would be "some planner in the run succeeded", which, with the expert the only
+planner that succeeds often, is the expert's own success.
+
+Solve time is per trajectory, single-threaded, wall clock (CPU time recorded too); task
+sampling, scene building, NLP building and labelling are reported apart.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .peers import OMPLPeer, ompl_available
+from .tasks import load_or_sample_tasks, progress_bar, source_hash
+
+DENSE_PER_SEGMENT = 10  # plan.dense() default, as the generator's dense_per_segment
+PEERS = ("c", "d", "e")
+#: what a cached feasibility verdict depends on besides the task set
+FEASIBILITY_SOURCES = ("benchmarks/planner_bench/peers.py", "planner/quality.py", "datagen/chunks.py")
+
+
+def planner_names(bit_times: tuple[float, float] = (1.0, 10.0)) -> dict[str, str]:
+    return {"a": "expert planner (A* + IPOPT)", "b": "front end alone", "c": "OMPL RRT-Connect + simplify (RS x R6)",
+            "d": f"OMPL BIT* {bit_times[0]:g} s (RS x R6)", "e": f"OMPL BIT* {bit_times[1]:g} s (RS x R6)"}  # fmt: skip
+
+
+@dataclass
+class Context:
+    robot: object
+    planner: object
+    peers: dict = field(default_factory=dict)  # letter -> OMPLPeer
+
+
+def metrics_dict(m) -> dict:
+    return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in m.as_dict().items()}
+
+
+def judge(robot, world, checker, task, dense_q: np.ndarray | None, solved: bool) -> dict:
+    """The dataset's 50-waypoint chunk of ``dense_q`` (the start held still when there is no
+    trajectory), labelled: success (Appendix B), high quality, defects, metrics, label time."""
+    from datagen.chunks import H_DEFAULT, MIN_BASE_PATH_M, resample
+    from planner.quality import evaluate_trajectory, label
+
+    if dense_q is None:
+        stored = np.repeat(np.asarray(task.start_q, float)[None], H_DEFAULT, axis=0)
+    else:
+        stored = resample(dense_q, H_DEFAULT, task.start_q, MIN_BASE_PATH_M).q.astype(np.float32).astype(np.float64)
+    t0 = time.perf_counter()
+    lab = label(robot, world, stored, task, bool(solved and dense_q is not None), checker)
+    t_lab = time.perf_counter() - t0
+    # diagnostic: the dense path before the chunk (a cusp inside one chunk segment reads as
+    # a curvature / slip defect of the chunk, which is what a controller would be given)
+    dense = evaluate_trajectory(robot, world, dense_q, task.target_goal_points, task.target_T, checker) if dense_q is not None else None
+    return {"returned": dense_q is not None, "success": bool(lab.metrics.success), "high_quality": lab.quality == "high",
+            "defects": list(lab.defects), "metrics": metrics_dict(lab.metrics), "label_s": t_lab,
+            "dense_success": bool(dense is not None and dense.success), "dense_defects": list(dense.defects) if dense else []}  # fmt: skip
+
+
+def run_peer(peer: OMPLPeer, robot, scene, world, checker, task) -> dict:
+    try:
+        r = peer.solve(scene, world, checker, task)
+    except Exception as e:  # noqa: BLE001 - recorded as that task's status, like plan() does
+        r = {"status": f"error:{type(e).__name__}: {e}", "exact": False, "plan_s": 0.0, "simplify_s": 0.0, "time_s": 0.0,
+             "cpu_s": 0.0, "path": None, "states_raw": 0, "states_out": 0, "state_checks": 0, "motion_checks": 0}  # fmt: skip
+    path = r.pop("path")
+    return {**r, **judge(robot, world, checker, task, path, r["exact"])}
+
+
+def run_task(ctx: Context, scene, world, checker, task, planners: str) -> dict:
+    from planner.expert import dense_trajectory
+
+    robot, planner = ctx.robot, ctx.planner
+    rec = {"task_id": task.task_id, "scene_id": task.scene_id, "seed": task.seed, "region": task.region,
+           "start_goal_distance_m": float(np.linalg.norm(task.start_q[:2] - task.target_T[:2, 3]))}  # fmt: skip
+    if "a" in planners:
+        c0 = time.process_time()
+        plan = planner.plan(scene, task, "converged")
+        cpu = time.process_time() - c0
+        returned = plan.guess is not None and not plan.status.startswith("error")
+        dense = plan.dense(DENSE_PER_SEGMENT) if returned else None
+        rec["a"] = {"time_s": plan.frontend_time_s + plan.solve_time_s, "frontend_s": plan.frontend_time_s,
+                    "backend_s": plan.solve_time_s, "cpu_s": cpu, "status": plan.status, "converged": bool(plan.success),
+                    "iterations": plan.iterations, "astar_expansions": plan.info.get("astar_expansions"),
+                    "constraint_violation": float(plan.constraint_violation),
+                    **judge(robot, world, checker, task, dense, plan.success)}  # fmt: skip
+    if "b" in planners:
+        rng = np.random.default_rng(task.seed)
+        c0, t0 = time.process_time(), time.perf_counter()
+        try:
+            guess, _, reason, info = planner.front_end(scene, task, rng)
+        except Exception as e:  # noqa: BLE001 - recorded, like plan() does
+            guess, reason, info = None, f"error:{type(e).__name__}", {}
+        t_front, cpu = time.perf_counter() - t0, time.process_time() - c0
+        dense = dense_trajectory(guess, DENSE_PER_SEGMENT) if guess is not None else None
+        rec["b"] = {"time_s": t_front, "cpu_s": cpu, "status": reason, "astar_expansions": info.get("astar_expansions"),
+                    **judge(robot, world, checker, task, dense, guess is not None)}  # fmt: skip
+    for p in PEERS:
+        if p in planners and p in ctx.peers:
+            rec[p] = run_peer(ctx.peers[p], robot, scene, world, checker, task)
+    return rec
+
+
+def scenes_of(robot, tasks):
+    """(scene, world, checker, tasks) per scene in task order, each scene rebuilt from its seed."""
+    from datagen.scenes import generate
+    from planner.quality import Checker
+
+    groups: dict[str, list] = {}
+    for t in tasks:
+        groups.setdefault(t.scene_id, []).append(t)
+    for sid, group in groups.items():
+        scene = generate(int(sid.split("-")[-1]))
+        assert scene.id == sid, (scene.id, sid)
+        world = scene.collision_world()
+        yield scene, world, Checker(robot, world), group
+
+
+def feasibility_subset(tasks: list, n: int) -> list:
+    """``n`` tasks spread evenly over the task list (every scene represented), in order."""
+    if n >= len(tasks):
+        return list(tasks)
+    idx = np.unique(np.linspace(0, len(tasks) - 1, n).round().astype(int))
+    return [tasks[i] for i in idx]
+
+
+def feasibility_key(n_tasks: int, n_scenes: int, seed: int) -> str:
+    """Names a task set's cached feasibility verdicts (with the sources they depend on)."""
+    return f"n{n_tasks}_m{n_scenes}_s{seed}_{source_hash(FEASIBILITY_SOURCES)}"
+
+
+def feasibility(robot, tasks: list, time_s: float, seed: int, cache_dir: Path | None, key: str, progress: bool = True) -> dict:
+    """Independent feasibility: BIT* for ``time_s`` per task; ``{task_id: record}`` (the
+    peer record plus ``feasible`` = an Appendix-B-successful path). Each task's result is
+    cached under ``cache_dir`` (``key`` names the task set) as soon as it is known, so a
+    long run that is stopped resumes where it was."""
+    import json
+
+    path = cache_dir / f"feasibility_{key}_bit{time_s:g}s.jsonl" if cache_dir is not None else None
+    done: dict = {}
+    if path is not None and path.exists():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                done[r["task_id"]] = r
+    todo = [t for t in tasks if t.task_id not in done]
+    peer = OMPLPeer(robot, "bitstar", time_s, seed=seed)
+    bar = progress_bar(len(todo), f"feasibility (BIT* {time_s:g} s)", progress)
+    try:
+        for scene, world, checker, group in scenes_of(robot, todo):
+            for task in group:
+                r = run_peer(peer, robot, scene, world, checker, task)
+                r = {"task_id": task.task_id, "feasible": r["success"], **r}
+                done[task.task_id] = r
+                if path is not None:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    with open(path, "a") as f:
+                        f.write(json.dumps(_jsonable(r)) + "\n")
+                bar.update(1)
+    finally:
+        bar.close()
+    return {t.task_id: done[t.task_id] for t in tasks}
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {k: _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return str(o)
+    return o
+
+
+def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners: str = "abc", cache_dir: Path | None = None,
+                  ompl_time_s: float = 2.0, ompl_simplify_s: float = 1.0, bit_times: tuple[float, float] = (1.0, 10.0),
+                  peer_tasks: int | None = None, feasibility_time_s: float = 0.0, feasibility_tasks: int | None = None,
+                  progress: bool = True, sample_workers: int = 1, pin_cpu: int | None = None) -> dict:  # fmt: skip
+    """The benchmark's core: sample / load tasks, solve them with ``planners`` (a subset of
+    "abcde"), label everything; with ``feasibility_time_s > 0`` decide feasibility with BIT*
+    on ``feasibility_tasks`` of them (all by default). ``peer_tasks``: the OMPL peers run on
+    that evenly spread subset only (all by default). Returns ``{"records", "summary", "meta"}``."""
+    from planner.expert import ExpertPlanner
+    from planner.robot import load_robot
+
+    from .report import summarize
+
+    planners = "".join(p for p in "abcde" if p in planners)
+    meta: dict = {"n_tasks_requested": n_tasks, "n_scenes": n_scenes, "seed": seed, "planners": planners,
+                  "names": planner_names(bit_times), "bit_times_s": list(bit_times)}  # fmt: skip
+    t0 = time.perf_counter()
+    robot = load_robot()
+    planner = ExpertPlanner(robot)
+    meta["nlp_build_s"] = time.perf_counter() - t0
+    ctx = Context(robot, planner)
+    want_ompl = bool(set(planners) & set(PEERS)) or feasibility_time_s > 0
+    if want_ompl:
+        ok, ver = ompl_available()
+        meta["ompl"], meta["ompl_error"] = (ver, None) if ok else (None, ver)
+        if ok:
+            specs = {"c": ("rrtconnect", ompl_time_s), "d": ("bitstar", bit_times[0]), "e": ("bitstar", bit_times[1])}
+            for p in PEERS:
+                if p in planners:
+                    ctx.peers[p] = OMPLPeer(robot, specs[p][0], specs[p][1], ompl_simplify_s, seed=seed)
+            meta["peers"] = {p: ctx.peers[p].description for p in ctx.peers}
+    t0 = time.perf_counter()
+    ts, cached = load_or_sample_tasks(planner, n_tasks, n_scenes, seed, cache_dir, progress, sample_workers)
+    meta["task_set"] = {"cached": cached, "load_or_sample_s": time.perf_counter() - t0, "n_tasks": len(ts["tasks"]),
+                        "sampling_s_per_task_median": float(np.median(ts["sampling_s"])) if ts["sampling_s"] else None,
+                        "sampling_s_total": float(np.sum(ts["sampling_s"])), "failed_draws": ts["failed_draws"],
+                        "rejections": ts["rejections"], "ik_s": ts["ik_s"], "ik_calls": ts["ik_calls"],
+                        "scene_build_s": ts["scene_build_s"], "per_scene": ts["per_scene"],
+                        "sample_workers": ts.get("workers", 1)}  # fmt: skip
+    tasks = ts["tasks"]
+    if pin_cpu is not None and hasattr(os, "sched_setaffinity"):  # planning on one core (after any sampling pool)
+        os.sched_setaffinity(0, {pin_cpu})
+    meta["pinned_cpu"] = pin_cpu
+    peer_ids = {t.task_id for t in feasibility_subset(tasks, peer_tasks or len(tasks))}
+    meta["peer_tasks"] = len(peer_ids)
+    records = []
+    bar = progress_bar(len(tasks), "planning", progress)
+    for scene, world, checker, group in scenes_of(robot, tasks):
+        for task in group:
+            todo = planners if task.task_id in peer_ids else planners.replace("c", "").replace("d", "").replace("e", "")
+            records.append(run_task(ctx, scene, world, checker, task, todo))
+            bar.update(1)
+            if progress and "a" in records[-1]:
+                bar.set_postfix_str(f"a {records[-1]['a']['time_s']:.2f}s {records[-1]['a']['status'][:18]}")
+    bar.close()
+    if feasibility_time_s > 0 and meta.get("ompl"):
+        sub = feasibility_subset(tasks, feasibility_tasks or len(tasks))
+        t0 = time.perf_counter()
+        feas = feasibility(robot, sub, feasibility_time_s, seed, cache_dir, feasibility_key(n_tasks, n_scenes, seed), progress)
+        meta["feasibility"] = {"time_s": feasibility_time_s, "tasks": len(sub), "wall_s": time.perf_counter() - t0,
+                               "peer": OMPLPeer(robot, "bitstar", feasibility_time_s).description}  # fmt: skip
+        for r in records:  # feasible: the long BIT* run or any OMPL peer of this run met Appendix B (never the expert)
+            if r["task_id"] in feas:
+                r["feasible"] = bool(feas[r["task_id"]]["feasible"]) or any(r[p]["success"] for p in PEERS if p in r)
+                r["feasibility"] = feas[r["task_id"]]
+    return {"records": records, "summary": summarize(records, planners), "meta": meta}
