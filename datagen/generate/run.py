@@ -67,6 +67,9 @@ class RunReport:
     units_rerun: int = 0
     stage_s: dict[str, float] = field(default_factory=lambda: {s: 0.0 for s in STAGES})
     wall_s: float = 0.0
+    # driver seconds from the start of the scenes to the planner's compiled libraries being
+    # ready (datagen.generate.warmup: overlaps the scenes; most of a first run)
+    planner_build_s: float = 0.0
     workers: int = 0
     already_complete: bool = False
 
@@ -404,7 +407,11 @@ def _generate(pipeline: Pipeline, out: str | Path, *, work_dir, ray_address, pro
             raise DatagenError(f"{out} exists and is not a dataset of this run; use a new output directory")
         work.mkdir(parents=True, exist_ok=True)
         write_json(work / RUN_JSON, {"config": ident, "code": code})
+    from datagen.generate.warmup import PlannerWarmup
+
+    warm = PlannerWarmup(pipeline, progress, code).start()  # compiles (first run) while the scenes are made
     train, unseen, entries, real = make_scenes(pipeline, work, report.stage_s)
+    report.planner_build_s = warm.finish() or 0.0
     streams = make_streams(g, train, unseen, real)
     report.quotas = {s: sum(st.quota for st in streams if st.stream == s) for s in STREAMS}
     report.units_reused = _scan(streams, work)

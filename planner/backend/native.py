@@ -13,6 +13,13 @@ library keeps a pointer to the current grid, set from Python before each solve
 Libraries are cached on disk under ``~/.cache/rlmm-datagen/native`` (``RLMM_CACHE_DIR``
 overrides the root), keyed by a hash of their C source and compiler flags, written
 atomically, so parallel workers compile at most once and never load a half-written file.
+
+First run: compiling is most of it (about 90 CPU-seconds for the planner's libraries, one
+5 MB source each for the trajectory NLP, its Hessian and the IK). Every source becomes its
+own object file, compiled in a background thread (``compile_library_async``) by at most
+one compiler process per CPU of this process, so the libraries of one planner compile
+side by side while Python generates the next one's code; a message at INFO level
+(logger ``planner.backend.native``) says what is being compiled and how long it took.
 """
 
 from __future__ import annotations
@@ -25,13 +32,43 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-CFLAGS = ("-O1", "-fPIC", "-shared", "-fno-math-errno")
+# -O1: on the 5 MB generated sources -O0 compiles in about half the time but its code is
+# several times slower per IPOPT iteration (BENCHMARKS.md, "First run"); -O2 costs more
+# compile time for no measured speed-up on this straight-line code
+CFLAGS = ("-O1", "-fPIC", "-shared", "-fno-math-errno")  # part of the cache key
+_OBJ_FLAGS = tuple(f for f in CFLAGS if f != "-shared")  # compiling one source to an object
 _LOADED: dict[str, ctypes.CDLL] = {}
 log = logging.getLogger(__name__)
+
+
+def _n_jobs() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# one compiler process per CPU of this process, shared by every library being compiled;
+# libraries are compiled in threads (the compiler runs outside the GIL)
+_JOBS = threading.BoundedSemaphore(_n_jobs())
+# two pools: a library's thread waits for its objects' threads, which wait for nothing but
+# _JOBS, so neither pool can fill up with threads that wait on each other
+_POOL_LOCK = threading.Lock()
+_POOLS: dict[str, ThreadPoolExecutor] = {}
+
+
+def _pool(kind: str) -> ThreadPoolExecutor:
+    with _POOL_LOCK:
+        if kind not in _POOLS:
+            _POOLS[kind] = ThreadPoolExecutor(max_workers=4 * _n_jobs(), thread_name_prefix=f"rlmm-cc-{kind}")
+        return _POOLS[kind]
 
 
 class NativeUnavailable(RuntimeError):
@@ -225,6 +262,13 @@ def esdf_source(sizes: dict[str, int]) -> str:
 # ----------------------------------------------------------------------------- compiling
 def compile_library(sources: list[str | Path], tag: str) -> Path:
     """Compile C sources (text or paths) into a cached shared library; returns its path."""
+    return compile_library_async(sources, tag).result()
+
+
+def compile_library_async(sources: list[str | Path], tag: str) -> Future:
+    """``compile_library`` in the background: a Future of the library's path (already done
+    when the library is cached). Raises ``NativeUnavailable`` now when there is no compiler;
+    a compiler error is raised by ``Future.result()``."""
     cc = compiler()
     if cc is None:
         raise NativeUnavailable("no C compiler (cc, gcc or clang) on PATH")
@@ -234,8 +278,14 @@ def compile_library(sources: list[str | Path], tag: str) -> Path:
         h.update(t.encode())
     out = cache_dir() / f"{tag}_{h.hexdigest()[:16]}.so"
     if _intact(out):
-        return out
+        done: Future = Future()
+        done.set_result(out)
+        return done
     out.parent.mkdir(parents=True, exist_ok=True)
+    return _pool("library").submit(_build, cc, texts, out, tag)
+
+
+def _build(cc: str, texts: list[str], out: Path, tag: str) -> Path:
     with open(out.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # parallel workers: one compiles, the others wait for it
         if out.exists() and not _intact(out):
@@ -270,21 +320,47 @@ def _intact(path: Path) -> bool:
         return False
 
 
+def _run_cc(args: list[str], tag: str, small: bool = False) -> None:
+    """Run the compiler. At most one large compilation per CPU over every library in
+    flight; a ``small`` one (a few kB, about a second) does not queue behind them: the next
+    problem's code generation waits for its ESDF library."""
+    if small:
+        proc = subprocess.run(args, capture_output=True, text=True)
+    else:
+        with _JOBS:
+            proc = subprocess.run(args, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise NativeUnavailable(f"{args[0]} failed on {tag}: {proc.stderr.strip()[-800:]}")
+
+
 def _compile(cc: str, texts: list[str], out: Path, tag: str) -> None:
+    size_mb = sum(len(t) for t in texts) / 1e6
+    # a few-kB library compiles in a second: only the large ones are worth a word
+    level = logging.INFO if size_mb >= 0.1 else logging.DEBUG
+    log.log(level, "compiling the planner's %s library to C (%.1f MB, %d part(s) on %d CPU(s); first run with this "
+            "cache, about 1 CPU-minute per 2.5 MB; cached in %s)", tag, size_mb, len(texts), _n_jobs(), out.parent)
+    t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
-        paths = []
+        objs = []
         for i, t in enumerate(texts):
             p = Path(tmp) / f"src{i}.c"
             p.write_text(t)
-            paths.append(str(p))
+            objs.append((str(p), str(p.with_suffix(".o"))))
+        # one object per source, side by side (the largest first: it bounds the wall time)
+        order = sorted(range(len(objs)), key=lambda i: -len(texts[i]))
+        small = [len(t) < 100_000 for t in texts]
+        futs = [_pool("object").submit(_run_cc, [cc, *_OBJ_FLAGS, "-c", objs[i][0], "-o", objs[i][1]], tag, small[i])
+                for i in order[1:]]  # fmt: skip
+        _run_cc([cc, *_OBJ_FLAGS, "-c", objs[order[0]][0], "-o", objs[order[0]][1]], tag, small[order[0]])
+        for f in futs:
+            f.result()
         lib = Path(tmp) / "lib.so"
-        proc = subprocess.run([cc, *CFLAGS, *paths, "-o", str(lib), "-lm"], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise NativeUnavailable(f"{cc} failed on {tag}: {proc.stderr.strip()[-800:]}")
+        _run_cc([cc, *CFLAGS, *(o for _, o in objs), "-o", str(lib), "-lm"], tag, small=True)
         side = Path(tmp) / "lib.sha256"
         side.write_text(_digest(lib) + "\n")
         os.replace(side, out.with_suffix(".sha256"))  # before the library: a reader checks it against this
         os.replace(lib, out)  # atomic: a reader never sees a half-written library
+    log.log(level, "compiled the planner's %s library in %.0f s", tag, time.perf_counter() - t0)
 
 
 def load(path: Path) -> ctypes.CDLL:

@@ -51,6 +51,7 @@ class ESDFProblem:
         self._solvers: dict[tuple, ca.Function] = {}
         self._esdf = None  # keeps the bound grid alive while the C code points at it
         self.lib_path: Path | None = None
+        self._lib = None
         if backend in ("auto", "native"):
             try:
                 self.base_opts.update(native_opts or {})
@@ -90,16 +91,31 @@ class ESDFProblem:
                     srcs.append(Path(tmp, f"{self.tag}_hess.c").read_text())
             finally:
                 os.chdir(cwd)
-        self.lib_path = native.compile_library([*srcs, *ext_c], self.tag)
+        # compiled in the background: the next problem's code generation (and the next
+        # library's compiler) runs meanwhile; the first solve or bind waits for it
+        self._lib_future = native.compile_library_async([*srcs, *ext_c], self.tag)
         if hess is not None:
             self.base_opts["ipopt.hessian_approximation"] = "exact"  # reads nlp_hess_l from the library
-        self._lib = native.load(self.lib_path)
+
+    def _native_lib(self):
+        """The compiled library, once (waits for its compiler; a compiler error is raised here)."""
+        if self._lib is None:
+            self.lib_path = self._lib_future.result()
+            self._lib = native.load(self.lib_path)
+        return self._lib
+
+    def wait(self) -> None:
+        """Block until the compiled back end is built (no-op when interpreted)."""
+        if self.backend == "native":
+            self._native_lib()
 
     def solver(self, opts: dict) -> ca.Function:
         """The IPOPT instance for these options (cached: instances are reused across solves)."""
         full = {**self.base_opts, **opts}
         key = tuple(sorted((k, repr(v)) for k, v in full.items()))
         if key not in self._solvers:
+            if self.backend == "native":
+                self._native_lib()
             src = str(self.lib_path) if self.backend == "native" else self.problem
             self._solvers[key] = ca.nlpsol(self.tag, "ipopt", src, full)
         return self._solvers[key]
@@ -110,6 +126,6 @@ class ESDFProblem:
             raise RuntimeError("no ESDF set on the planner (call set_scene first)")
         self._esdf = esdf
         if self.backend == "native":
-            native.set_grid(self._lib, esdf)
+            native.set_grid(self._native_lib(), esdf)
         else:
             self.holder.esdf = esdf

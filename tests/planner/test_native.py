@@ -110,6 +110,24 @@ def test_libraries_are_cached_by_source(tmp_path, monkeypatch):
     assert not list(tmp_path.rglob("*.c"))  # sources live in a temporary directory only
 
 
+def test_sources_compile_to_separate_objects_in_the_background(tmp_path, monkeypatch):
+    """Each source is its own object (compiled side by side), linked into one library:
+    a function in one source calls one in another; a compiler error comes out of the
+    Future's result, with the compiler's message."""
+    import ctypes
+
+    monkeypatch.setenv("RLMM_CACHE_DIR", str(tmp_path))
+    big = "double rlmm_t_g(double x) { return 2.0 * x; }\n" + "/* padding */\n" * 8000  # a "large" source (> 100 kB)
+    fut = native.compile_library_async(["double rlmm_t_g(double); double rlmm_t_f(double x) { return rlmm_t_g(x) + 1.0; }", big], "t")
+    lib = ctypes.CDLL(str(fut.result(timeout=120)))
+    lib.rlmm_t_f.restype, lib.rlmm_t_f.argtypes = ctypes.c_double, [ctypes.c_double]
+    assert lib.rlmm_t_f(3.0) == 7.0
+    bad = native.compile_library_async(["int rlmm_t_broken( { return 0; }"], "t")
+    with pytest.raises(native.NativeUnavailable, match="failed on t"):
+        bad.result(timeout=120)
+    assert not list(tmp_path.rglob("t_*.so")) or len(list(tmp_path.rglob("t_*.so"))) == 1  # nothing half-written
+
+
 def test_without_a_compiler_auto_falls_back_and_native_is_a_clear_error(monkeypatch, robot):
     monkeypatch.setattr(native, "compiler", lambda: None)
     x = ca.MX.sym("x", 3)
