@@ -11,7 +11,9 @@ corresponding points". Here:
    six arm joints) is interpolated linearly at the same fractional dense index, which is
    what "synchronously" means: the arm is where it was when the base was there;
 4. the first waypoint is set to the start configuration and the last to the trajectory's
-   end, exactly (float64), so interpolation round-off cannot move them.
+   end, exactly (float64), so interpolation round-off cannot move them;
+5. where the base reverses (a cusp), the nearest target moves onto the cusp
+   (``snap_to_cusps``), so no chunk segment drives forward and back in one chord.
 
 When the base barely moves (``s_end`` below ``min_base_path_m``, e.g. a task reached by
 the arm alone, or a turn on the spot) base arc length cannot order the waypoints, so the
@@ -108,10 +110,43 @@ def resample(dense_q: np.ndarray, horizon: int = H_DEFAULT, start_q: np.ndarray 
     keep = np.concatenate([[True], inc > 0])
     s, qk = s[keep], q[keep]
     u = np.linspace(0.0, s[-1], horizon)
+    if mode == "base_arclength":
+        u = snap_to_cusps(u, s, qk)
     out = np.column_stack([np.interp(u, s, qk[:, j]) for j in range(9)])
     out[0] = start
     out[-1] = q[-1]
     return Chunk(out, mode, base_len, body_len)
+
+
+def cusp_indices(q: np.ndarray, eps_m: float = 1e-6) -> np.ndarray:
+    """Dense indices where the base reverses (a cusp): the vertex before the first step
+    whose forward speed ``dx cos(theta) + dy sin(theta)`` has the other sign."""
+    d = np.diff(q[:, :2], axis=0)
+    v = d[:, 0] * np.cos(q[:-1, 2]) + d[:, 1] * np.sin(q[:-1, 2])
+    moving = np.flatnonzero(np.abs(v) > eps_m)
+    flips = moving[1:][np.sign(v[moving[1:]]) != np.sign(v[moving[:-1]])]
+    return flips
+
+
+def snap_to_cusps(u: np.ndarray, s: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The targets ``u`` with the nearest interior one moved onto each cusp's parameter.
+
+    Why: a chunk segment that spans a cusp replaces "drive forward, then back" by one
+    chord, a sideways (slip) and sharply turning step that the base cannot drive and the
+    labeller rightly calls a curvature / slip defect; on 30 benchmark tasks 4 of the
+    expert's plans that were defect-free when dense failed only so (BENCHMARKS.md, issue
+    18). With a waypoint on the cusp each segment keeps one drive direction. The shift is
+    at most half a spacing, so ``u`` stays strictly increasing; the other targets keep
+    their uniform spacing."""
+    u = u.copy()
+    used = {0, len(u) - 1}
+    for i in cusp_indices(q):
+        k = int(np.argmin(np.abs(u - s[i])))
+        if k in used:  # two cusps within one spacing (or at an end): the first one wins
+            continue
+        used.add(k)
+        u[k] = s[i]
+    return u
 
 
 def arclength_profile(chunk_q: np.ndarray) -> np.ndarray:

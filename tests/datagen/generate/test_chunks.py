@@ -98,3 +98,26 @@ def test_bad_input():
     q = np.zeros((5, 9)); q[2, 3] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         resample(q)
+
+
+def test_a_cusp_gets_a_waypoint_and_no_segment_spans_it():
+    """Forward 1.3 m along x, then in reverse 0.6 m on an arc of curvature 1/m: the
+    reversal vertex is a waypoint of the chunk, and no chunk segment slips sideways (a
+    chord across the cusp would)."""
+    m, ds = 400, 0.6 / 400
+    fwd = np.column_stack([np.linspace(0.0, 1.3, m), np.zeros(m), np.zeros(m)])
+    back = [fwd[-1].copy()]
+    for _ in range(m):  # a unicycle in reverse: heading turns 1 rad per metre driven
+        x, y, th = back[-1]
+        back.append(np.array([x - ds * np.cos(th), y - ds * np.sin(th), th + ds]))
+    q = np.zeros((2 * m, 9))
+    q[:, :3] = np.vstack([fwd, np.array(back[1:])])
+    c = resample(q, 50)
+    assert c.mode == "base_arclength"
+    assert np.any(np.all(np.abs(c.q[:, :3] - [1.3, 0.0, 0.0]) < 1e-12, axis=1))  # the cusp itself
+    d = np.diff(c.q[:, :2], axis=0)
+    v = d[:, 0] * np.cos(c.q[:-1, 2]) + d[:, 1] * np.sin(c.q[:-1, 2])
+    lateral = -d[:, 0] * np.sin(c.q[:-1, 2]) + d[:, 1] * np.cos(c.q[:-1, 2])
+    assert np.all(np.abs(lateral) <= 0.05 * np.abs(v))
+    steps = arclength_profile(c.q)
+    assert steps.max() <= 1.5 * (1.9 / 49) and steps.min() >= 0.5 * (1.9 / 49)  # at most half a spacing moved
