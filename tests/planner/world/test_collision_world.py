@@ -97,3 +97,19 @@ def test_empty_world_never_collides(robot_collision):
 def test_reduced_hulls_are_close_to_the_meshes(robot_collision):
     assert robot_collision.hull_error_m < 0.006
     assert max(len(h.vertices) for h in robot_collision.hulls) <= 200
+
+
+def test_motion_check_with_distances_equals_querying_every_configuration(proc_scene, robot_collision, robot):
+    """check_motion skips configurations its Lipschitz bound proves free and no closer
+    than the minimum found: the result must be that of querying every one."""
+    world = proc_scene.collision_world()
+    rng = np.random.default_rng(3)
+    for trial in range(6):
+        q = robot.random_configurations(5, rng, base_extent=0.6)
+        q[:, :2] = proc_scene.floor.sample_free(1, rng)[0] + rng.normal(0.0, 0.4, size=(5, 2))
+        got = world.check_motion(robot_collision, q)
+        dense, seg = CollisionWorld.interpolate(robot_collision, q)
+        d, c = world.distance_and_collision(robot_collision, dense)
+        first = int(seg[np.flatnonzero(c)[0]]) if c.any() else -1
+        assert got.collision_free == (not c.any()) and got.first_colliding_index == first
+        assert got.min_distance == float(d.min()), trial
