@@ -70,7 +70,10 @@ def main(argv=None) -> int:
            "stage_s": {k: round(v, 2) for k, v in rep.stage_s.items()},
            "stage_share": {k: round(v, 3) for k, v in rep.stage_shares().items()},
            "scene_s_each": round(scene_s, 2), "status": rep.status, "shortfalls": rep.shortfalls,
-           "paper_scale_estimate_h": round(paper_h, 2)}
+           "paper_scale_estimate_h": round(paper_h, 2),
+           # load-insensitive-ish figure for a shared machine: stage seconds per stored row
+           "stage_s_per_trajectory": round(sum(rep.stage_s.values()) / max(n, 1), 4),
+           "load_average_end": [round(x, 2) for x in os.getloadavg()]}
     print(json.dumps(fig, indent=2))
     if args.json:
         args.json.write_text(json.dumps(fig, indent=2) + "\n")
