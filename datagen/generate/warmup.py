@@ -82,6 +82,12 @@ class PlannerWarmup:
             lg.removeHandler(self._handler)
             lg.setLevel(self._level)
         if self._error is not None:
+            from datagen.errors import DatagenError
+            from planner.backend.native import NativeUnavailable
+
+            if isinstance(self._error, NativeUnavailable):  # a compiler that fails: one line, as the workers say it
+                raise DatagenError(f"the planner's compiled back end could not be built ({str(self._error)[:300]}); fix the "
+                                   "compiler, or set backend = \"python\" in the pipeline's [planner] table") from None
             raise self._error
         try:
             self.marker.write_text("the planner's compiled libraries of this code and configuration are built\n")

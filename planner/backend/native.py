@@ -39,9 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-# -O1: on the 5 MB generated sources -O0 compiles in about half the time but its code is
-# several times slower per IPOPT iteration (BENCHMARKS.md, "First run"); -O2 costs more
-# compile time for no measured speed-up on this straight-line code
+# -O1: on the generated sources -O0 compiles 4-8x faster but its code solves 1.7x slower
+# (BENCHMARKS.md, "First run"), which every later plan would pay
 CFLAGS = ("-O1", "-fPIC", "-shared", "-fno-math-errno")  # part of the cache key
 _OBJ_FLAGS = tuple(f for f in CFLAGS if f != "-shared")  # compiling one source to an object
 _LOADED: dict[str, ctypes.CDLL] = {}
@@ -337,8 +336,8 @@ def _compile(cc: str, texts: list[str], out: Path, tag: str) -> None:
     size_mb = sum(len(t) for t in texts) / 1e6
     # a few-kB library compiles in a second: only the large ones are worth a word
     level = logging.INFO if size_mb >= 0.1 else logging.DEBUG
-    log.log(level, "compiling the planner's %s library to C (%.1f MB, %d part(s) on %d CPU(s); first run with this "
-            "cache, about 1 CPU-minute per 2.5 MB; cached in %s)", tag, size_mb, len(texts), _n_jobs(), out.parent)
+    log.log(level, "compiling the planner's %s library to C (%.1f MB of generated C, %d part(s) on %d CPU(s); once "
+            "per code version, about 1.5 CPU-minutes for all the planner's libraries; cached in %s)", tag, size_mb, len(texts), _n_jobs(), out.parent)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
         objs = []
