@@ -16,7 +16,7 @@ from typing import Any, Iterable
 import numpy as np
 import pyarrow as pa
 
-from datagen.dataset.layout import SCHEMA_DIR
+from datagen.dataset.layout import FORMAT_VERSION, SCHEMA_DIR
 from datagen.errors import DatagenError
 
 _SCALARS = {
@@ -77,7 +77,11 @@ class Column:
 
 @dataclass(frozen=True)
 class TableSchema:
-    """All columns of one table file plus the schema file's own header."""
+    """All columns of one table file plus the schema file's own header.
+
+    ``format_version`` is ``datasets/schema/VERSION`` (the files hold no version of their own),
+    so every Parquet footer carries the same version as the manifest, stats and MCAP.
+    """
 
     format_version: str
     columns: tuple[Column, ...]
@@ -114,7 +118,7 @@ def _load(file: str) -> TableSchema:
         )
         for c in doc["columns"]
     )
-    return TableSchema(doc["format_version"], cols, {k: v for k, v in doc.items() if k != "columns"})
+    return TableSchema(FORMAT_VERSION, cols, {k: v for k, v in doc.items() if k != "columns"})
 
 
 @lru_cache(maxsize=None)
