@@ -108,7 +108,8 @@ class TrajectoryMetrics:
     in_collision: bool  # scene collision anywhere along the densely interpolated motion
     self_collision: bool
     min_clearance_m: float  # exact (fcl) minimum robot-scene distance along the motion; 0 in collision
-    joint_limit_violation: bool
+    joint_limit_violated: bool  # an arm joint beyond its limit by more than joint_tol_rad (the joint_limit defect)
+    joint_limit_violation_rad: float  # largest excursion beyond a limit (rad; 0 within limits, no tolerance)
     base_path_length_m: float
     arm_path_length_rad: float
     smoothness: float  # mean squared second difference of the sphere trajectories (m^2)
@@ -212,6 +213,12 @@ def self_collision(checker: Checker, q: np.ndarray) -> bool:
     return False
 
 
+def joint_limit_violation_rad(robot: RobotModel, q: np.ndarray) -> float:
+    """Largest arm-joint excursion beyond its limit along ``q`` [T, 9] (rad; 0 within limits),
+    from the one definition V(q) of eq. joint_penalty (V is the squared excursion)."""
+    return float(np.sqrt(np.max(C.joint_violation(q[:, 3:], robot.arm_lower, robot.arm_upper))))
+
+
 def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goal_points: np.ndarray, target_T: np.ndarray,
                         checker: Checker | None = None, params: LabelParams | None = None) -> TrajectoryMetrics:  # fmt: skip
     """Metrics and success of a trajectory ``[H, 9]`` (world frame) for a target pose.
@@ -226,6 +233,7 @@ def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goa
     motion = world.check_motion(checker.rcm, q, max_step=lp.dense_step_m, compute_distance=True)
     selfc = self_collision(checker, q)
     jl = bool(np.any(q[:, 3:] < robot.arm_lower - lp.joint_tol_rad) or np.any(q[:, 3:] > robot.arm_upper + lp.joint_tol_rad))
+    jl_rad = joint_limit_violation_rad(robot, q)
     lb, la = path_lengths(q)
     sm_mean, kink = smoothness(robot, q, lp) if len(q) >= 3 else (0.0, 0.0)
     kmax, smax = base_violations(robot, q, lp.min_segment_m)
@@ -249,7 +257,7 @@ def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goa
     dynamic_ok = not ({"curvature", "slip", "joint_limit"} & set(defects))
     success = pos_err < lp.pos_tol_m and rot_err < lp.rot_tol_rad and motion.collision_free and not selfc and dynamic_ok
     return TrajectoryMetrics(success, pos_err, rot_err, not motion.collision_free, selfc, float(motion.min_distance), jl,
-                             lb, la, sm_mean, kmax, smax, defects)  # fmt: skip
+                             jl_rad, lb, la, sm_mean, kmax, smax, defects)  # fmt: skip
 
 
 @dataclass

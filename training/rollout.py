@@ -182,7 +182,7 @@ def aggregate(results: list[RolloutResult]) -> dict[str, Any]:
         "tasks": len(results),
         "success": 100 * mean([r.success for r in results]),
         "collision": 100 * mean([x.in_collision or x.self_collision for x in m]),
-        "joint_violation": 100 * mean([x.joint_limit_violation for x in m]),
+        "joint_violation": 100 * mean([x.joint_limit_violated for x in m]),
         "smoothness": mean([r.smoothness for r in results]),
         "base_m": mean([x.base_path_length_m for x in m]),
         "arm_rad": mean([x.arm_path_length_rad for x in m]),

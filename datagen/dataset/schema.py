@@ -127,6 +127,12 @@ def row_schema() -> TableSchema:
     return _load("row_schema.json")
 
 
+def metric_columns(numeric_only: bool = False) -> list[str]:
+    """The row schema's ``metrics`` group (Appendix B), in schema order: the one list the row
+    builder, ``datagen stats`` and the readers use. ``numeric_only`` drops the flags."""
+    return [c.name for c in row_schema().columns if c.group == "metrics" and not (numeric_only and c.dtype == "bool")]
+
+
 @lru_cache(maxsize=None)
 def scene_schema() -> TableSchema:
     """The scene-table schema (``scene_schema.json``)."""

@@ -11,12 +11,13 @@ import pyarrow as pa
 
 from datagen.dataset.layout import MANIFEST_PATH, SPLITS
 from datagen.dataset.reader import load_manifest, open_parquet, read_table, shard_files
+from datagen.dataset.schema import metric_columns
 from datagen.errors import DatagenError
 from datagen.rewards_norm import REWARD_KEYS
 
-METRICS = ("ee_pos_error_m", "ee_rot_error_rad", "min_clearance_m", "joint_limit_violation", "base_path_length_m",
-           "arm_path_length_rad", "smoothness", "max_curvature_per_m")
+METRICS = tuple(metric_columns(numeric_only=True))  # the flag in_collision is counted, not distributed
 REWARDS = [f"reward_{k}_raw" for k in REWARD_KEYS] + ["reward"]
+_OLD_JL = "joint_limit_violation"  # the column's name before format 1.3.0
 _COLUMNS = ["split", "scene_id", "quality", "defects", "success", "in_collision", "planner_status", "planner_mode",
             "planner_relaxation", "planner_iterations", "planner_solve_time_s", *METRICS, *REWARDS]
 
@@ -43,7 +44,9 @@ def load_rows(root: Path) -> pa.Table:
     tables = []
     for p in (p for ps in shards.values() for p in ps):
         names = set(open_parquet(p).schema_arrow.names)
-        t = read_table(p, [c for c in _COLUMNS if c in names])
+        t = read_table(p, [c for c in _COLUMNS if c in names] + (["joint_limit_violation"] if _OLD_JL in names else []))
+        if _OLD_JL in names and "joint_limit_violation_rad" not in names:  # written before 1.3.0 (same values, rad)
+            t = t.append_column("joint_limit_violation_rad", t.column(_OLD_JL))
         if "planner_relaxation" not in names:  # written before the column existed
             t = t.append_column("planner_relaxation", pa.array(["unknown"] * t.num_rows))
         tables.append(t.select(_COLUMNS))

@@ -128,7 +128,7 @@ def make_synthetic_rows(n: int, split: str, rng: np.random.Generator, dims: dict
             "planner_cost": float(rng.gamma(2.0, 1.0)), "planner_constraint_violation": float(abs(rng.normal(0, 1e-6))),
             "ee_pos_error_m": float(abs(rng.normal(0.005, 0.003))), "ee_rot_error_rad": float(abs(rng.normal(0.02, 0.01))),
             "min_clearance_m": float(rng.normal(0.05, 0.03)), "in_collision": "collision" in defects,
-            "joint_limit_violation": 0.0, "base_path_length_m": float(np.abs(np.diff(action[:, :2], axis=0)).sum()),
+            "joint_limit_violation_rad": 0.0, "base_path_length_m": float(np.abs(np.diff(action[:, :2], axis=0)).sum()),
             "arm_path_length_rad": float(np.abs(np.diff(action[:, 3:], axis=0)).sum()),
             "smoothness": float((np.diff(action, 2, axis=0) ** 2).mean()), "max_curvature_per_m": float(rng.uniform(0, 2)),
         }

@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 
 from datagen.chunks import resample
+from datagen.dataset.schema import metric_columns
 from datagen.observations import ObservationBuilder
 from datagen.rewards import raw_rewards
 
-METRIC_COLUMNS = ("ee_pos_error_m", "ee_rot_error_rad", "min_clearance_m", "in_collision", "joint_limit_violation",
-                  "base_path_length_m", "arm_path_length_rad", "smoothness", "max_curvature_per_m")
+#: The row schema's metrics group; every one is a ``TrajectoryMetrics`` field of the same name.
+METRIC_COLUMNS = tuple(metric_columns())
 
 
 def metrics_dict(metrics: Any) -> dict[str, Any]:
@@ -55,14 +56,6 @@ def make_chunk(plan, task, horizon: int, dense_per_segment: int, min_base_path_m
     which the label, the rewards and the next observation are computed on."""
     chunk = resample(plan.dense(dense_per_segment), horizon, task.start_q, min_base_path_m)
     return chunk, chunk.q.astype(np.float32).astype(np.float64)
-
-
-def joint_limit_violation_rad(robot, q: np.ndarray) -> float:
-    """Largest arm-joint excursion beyond its limit along ``q`` (rad; 0 within limits),
-    from the one definition V(q) of eq. joint_penalty (V is the squared excursion)."""
-    from planner.costs import joint_violation
-
-    return float(np.sqrt(np.max(joint_violation(q[:, 3:], robot.arm_lower, robot.arm_upper))))
 
 
 def relaxation_of(plan) -> str:
@@ -98,6 +91,5 @@ def build_row(robot, scene, task, plan, label, chunk, stored: np.ndarray, *, spl
     }
     for k in METRIC_COLUMNS:
         row[k] = bool(m[k]) if k == "in_collision" else float(m[k])
-    row["joint_limit_violation"] = joint_limit_violation_rad(robot, stored)  # schema: rad, the labeller gives a flag
     timings["observations"] = timings.get("observations", 0.0) + time.perf_counter() - t0
     return row

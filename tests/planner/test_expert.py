@@ -28,7 +28,7 @@ def test_a_converged_plan_is_collision_free_reaches_the_target_and_respects_limi
     m = lab.metrics
     assert not m.in_collision, "fcl found a collision on a converged plan"
     assert m.ee_pos_error_m < POS_TOL_M and m.ee_rot_error_rad < ROT_TOL_RAD
-    assert not m.joint_limit_violation
+    assert not m.joint_limit_violated
     assert m.max_curvature_per_m <= robot.kappa_max + 0.05 and m.max_slip < 0.01
     assert plan.iterations > 0 and plan.solve_time_s > 0
 
@@ -42,7 +42,7 @@ def test_relaxed_plan_is_labelled_suboptimal_with_defects_that_match_its_metrics
     m = lab.metrics
     assert ("goal" in lab.defects) == (m.ee_pos_error_m >= POS_TOL_M or m.ee_rot_error_rad >= ROT_TOL_RAD)
     assert ("collision" in lab.defects) == m.in_collision
-    assert ("joint_limit" in lab.defects) == m.joint_limit_violation
+    assert ("joint_limit" in lab.defects) == m.joint_limit_violated
 
 
 def test_unreachable_or_buried_targets_are_rejected_with_the_reason(planner, proc_scene, solved):

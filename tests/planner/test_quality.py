@@ -88,7 +88,8 @@ def test_sideways_slide_in_place_turn_and_joint_limit_are_dynamic_violations(set
     over[5:8, 4] = robot.arm_upper[1] + 0.1
     gp, T = _target_at_end(robot, over[-1])
     m = evaluate_trajectory(robot, scene.collision_world(), over, gp, T, checker)
-    assert m.joint_limit_violation and "joint_limit" in m.defects and not m.success
+    assert m.joint_limit_violated and "joint_limit" in m.defects and not m.success
+    assert m.joint_limit_violation_rad == pytest.approx(0.1, abs=1e-9)  # the excursion, in rad
 
 
 def test_path_length_metrics_match_the_formulas():

@@ -48,7 +48,7 @@ def test_soft_joint_bounds_let_a_target_past_the_limit_pull_the_joint_there(plan
     assert sol.q[:, 8].max() <= robot.arm_upper[5] + 0.5 + 1e-9  # the slack bounds the excursion
     np.testing.assert_allclose(sol.q[:, :3], wrist_past_limit[3][:, :3], atol=1e-12)  # hold_base
     m = evaluate_trajectory(robot, proc_scene.collision_world(), sol.q, goal_pts, target_T)
-    assert "joint_limit" in m.defects and m.joint_limit_violation
+    assert "joint_limit" in m.defects and m.joint_limit_violated
     assert joint_component(robot, sol.q) < 0  # reward_joint_raw sees it
 
 

@@ -35,7 +35,7 @@ class Metrics:
     ee_rot_error_rad: float
     min_clearance_m: float
     in_collision: bool
-    joint_limit_violation: float
+    joint_limit_violation_rad: float
     base_path_length_m: float
     arm_path_length_rad: float
     smoothness: float
