@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datagen._cli_base import main_for
+from rlmm_core.cli import main_for
 
 COMMANDS = {
     "scenes": ("datagen.commands.scenes", "make procedural scenes (or import real ones) into a scene store"),

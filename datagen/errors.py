@@ -1,6 +1,6 @@
 """Errors the datagen commands turn into one-line messages."""
 
-from datagen._cli_base import UserError
+from rlmm_core.errors import UserError
 
 
 class DatagenError(UserError):

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from datagen._cli_base import main_for
+from rlmm_core.cli import main_for
 
+#: name -> (module, help). ``plan`` lives in ``datagen.commands`` beside the scenes it loads
+#: (procedural ids, scene stores): the planner package imports nothing above it, and this
+#: table names the module by string, imported only when the command runs.
 COMMANDS = {
     "robot": ("planner.commands.robot", "print the robot summary; --check verifies FK and spheres; --fit-spheres refits"),
-    "plan": ("planner.commands.plan", "plan one task in one scene and draw it"),
+    "plan": ("datagen.commands.plan", "plan one task in one scene and draw it"),
 }
 
 

@@ -1,14 +1,16 @@
 """Typed planner configuration, loaded strictly from the ``[planner]`` table of a pipeline TOML.
 
-Unknown keys fail at load (a typo must not silently fall back to a default).
+Unknown keys, wrong types and out-of-range values fail at load with one line naming the key
+and the value (``rlmm_core.config``): a typo must not silently fall back to a default.
 """
 
 from __future__ import annotations
 
-from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from planner.errors import PlannerUserError
+from rlmm_core.config import StrictConfig, from_table
 
 
 #: how the NLPs are evaluated (planner/backend/problem.py)
@@ -18,8 +20,11 @@ HESSIANS = ("gauss-newton", "limited-memory")
 
 
 @dataclass
-class Weights:
+class Weights(StrictConfig):
     """Cost weights of the back end (dimensionless multipliers of each term's mean)."""
+
+    SECTION = "planner.weights"
+    ERROR = PlannerUserError
 
     goal: float = 2000.0  # on d_goal^2 (m^2); the goal is also a hard constraint when converged
     collision: float = 400.0  # on the mean collision penalty Phi (m) over spheres and checks
@@ -40,10 +45,16 @@ class Weights:
     # arm in and out along the base's turns (arm path 15 rad on the benchmark tasks; 8 here)
     arm_motion: float = 20.0
 
+    def check(self) -> None:
+        self.in_range(*self.__dataclass_fields__, lo=0.0)
+
 
 @dataclass
-class SolverOptions:
+class SolverOptions(StrictConfig):
     """IPOPT termination for one mode."""
+
+    SECTION = "planner.converged"
+    ERROR = PlannerUserError
 
     max_iter: int = 800  # the binding limit (deterministic); ~3.5 ms per iteration compiled
     tol: float = 1e-4
@@ -54,6 +65,11 @@ class SolverOptions:
     max_cpu_time: float = 60.0
     obj_change_tol: float = 1e-3  # "acceptable" needs the cost's relative change below this
 
+    def check(self) -> None:
+        self.in_range("max_iter", lo=1)
+        self.in_range("tol", "acceptable_tol", "max_cpu_time", lo=0.0, lo_open=True)
+        self.in_range("acceptable_iter", "obj_change_tol", lo=0.0)
+
 
 #: the relaxations a relaxed solve draws from (RelaxedMode.mix), each aimed at one of the
 #: defects Appendix B lists for the suboptimal trajectories
@@ -61,7 +77,7 @@ RELAXATIONS = ("early_stop", "soft_obstacles", "free_drive", "soft_curvature", "
 
 
 @dataclass
-class RelaxationMix:
+class RelaxationMix(StrictConfig):
     """Relative frequency of each relaxation (normalized; 0 turns one off). Every relaxed
     solve stops early; on top of that it softens one part of the problem:
 
@@ -92,9 +108,12 @@ class RelaxationMix:
     soft_curvature: float = 1.0
     soft_joints: float = 2.0
 
-    def __post_init__(self) -> None:
+    SECTION = "planner.relaxed.mix"
+    ERROR = PlannerUserError
+
+    def check(self) -> None:
         w = [getattr(self, k) for k in RELAXATIONS]
-        if any(not isinstance(x, (int, float)) or x < 0 for x in w) or sum(w) <= 0:
+        if any(x < 0 for x in w) or sum(w) <= 0:
             raise PlannerUserError(f"planner.relaxed.mix weights must be >= 0 with a positive sum, got {dict(zip(RELAXATIONS, w))}")
 
     def probabilities(self):
@@ -105,7 +124,7 @@ class RelaxationMix:
 
 
 @dataclass
-class RelaxedMode:
+class RelaxedMode(StrictConfig):
     """Relaxed convergence for structured suboptimal trajectories (Appendix B).
 
     The same NLP, stopped early: an iteration cap drawn per task from
@@ -132,7 +151,11 @@ class RelaxedMode:
     joint_slack_rad: float = 0.5  # the widest excursion a soft_joints solve may reach
     joint_penalty: float = 1.0  # on the mean V(q) (rad^2) over the arm knots
 
-    def __post_init__(self) -> None:
+    SECTION = "planner.relaxed"
+    ERROR = PlannerUserError
+
+    def check(self) -> None:
+        self.in_range("max_cpu_time", lo=0.0, lo_open=True)
         for k in ("weight_scale", "obstacle_scale", "smooth_scale", "curvature_scale", "soft_max_iter"):
             v = tuple(getattr(self, k))
             if len(v) != 2 or not 0 <= v[0] <= v[1]:
@@ -145,7 +168,10 @@ class RelaxedMode:
 
 
 @dataclass
-class PlannerConfig:
+class PlannerConfig(StrictConfig):
+    SECTION = "planner"
+    ERROR = PlannerUserError
+
     knots: int = 24  # waypoints of the optimized trajectory (first fixed to the start)
     midpoint_checks: bool = True  # ESDF checks between knots so thin obstacles are not skipped
     goal_tolerance_m: float = 0.01  # hard RMS goal-point constraint when converged
@@ -198,7 +224,7 @@ class PlannerConfig:
     astar_switch_penalty: float = 2.0
     astar_shot_every: int = 4
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         if self.knots < 6:
             raise PlannerUserError(f"planner.knots must be >= 6, got {self.knots}")
         if self.backend not in BACKENDS:
@@ -216,27 +242,15 @@ class PlannerConfig:
         lo, hi = self.relaxed.max_iter_min, self.relaxed.max_iter_max
         if not 1 <= lo <= hi:
             raise PlannerUserError(f"planner.relaxed.max_iter_min/max must satisfy 1 <= min <= max, got {lo}, {hi}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        self.in_range("goal_tolerance_m", "min_duration_s", lo=0.0, lo_open=True)
+        self.in_range("self_collision_slack_m", "ik_base_weight", "astar_switch_penalty", "astar_shot_every", lo=0.0)
+        self.in_range("ik_seeds", "astar_max_expansions", lo=1)
+        self.in_range("astar_heuristic_weight", lo=1.0)
+        self.in_range("ipopt_print_level", lo=0, hi=12)
 
 
 def from_dict(cls, data: dict[str, Any], where: str = "planner"):
-    """Build dataclass ``cls`` from ``data``; unknown keys raise a one-line error."""
-    if not isinstance(data, dict):
-        raise PlannerUserError(f"[{where}] must be a table, got {type(data).__name__}")
-    known = {f.name: f for f in fields(cls)}
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise PlannerUserError(f"[{where}] has unknown key(s) {unknown}; known: {sorted(known)}")
-    kwargs = {}
-    for name, value in data.items():
-        f = known[name]
-        default = f.default_factory() if f.default_factory is not MISSING else f.default
-        if is_dataclass(default):
-            kwargs[name] = from_dict(type(default), value, f"{where}.{name}")
-        elif isinstance(default, tuple):
-            kwargs[name] = tuple(value)
-        else:
-            kwargs[name] = value
-    return cls(**kwargs)
+    """Build config dataclass ``cls`` (``PlannerConfig``, ``TaskConfig``, ...) from the TOML
+    table ``data``: unknown keys, wrong types and out-of-range values are one-line
+    ``PlannerUserError`` s (``rlmm_core.config.from_table``)."""
+    return from_table(cls, data, where, PlannerUserError)

@@ -1,6 +1,6 @@
 """Errors the planner commands turn into one-line messages."""
 
-from datagen._cli_base import UserError
+from rlmm_core.errors import UserError
 
 
 class PlannerUserError(UserError):

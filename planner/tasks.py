@@ -17,8 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.errors import PlannerUserError
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
+from rlmm_core.config import StrictConfig
 
 #: Travel poses the start arm is drawn around (q1..q6): folded-forward and raised.
 TRAVEL_POSES = np.array(
@@ -31,7 +33,12 @@ TRAVEL_POSES = np.array(
 
 
 @dataclass
-class TaskConfig:
+class TaskConfig(StrictConfig):
+    """The ``[tasks]`` table: how starts and targets are drawn."""
+
+    SECTION = "tasks"
+    ERROR = PlannerUserError
+
     start_distance_m: tuple[float, float] = (2.0, 7.0)  # straight-line base start-goal distance
     target_height_m: tuple[float, float] = (0.10, 0.25)  # tool centre above the region surface
     approach_max_up: float = 0.3  # tool x axis (approach) z-component at most this (no reaching upward)
@@ -43,6 +50,12 @@ class TaskConfig:
     travel_yaw_range_rad: float = 2.6
     travel_roll_range_rad: float = 2.8
     max_attempts: int = 40
+
+    def check(self) -> None:
+        self.ordered_pair("start_distance_m", "target_height_m", lo=0.0)
+        self.in_range("approach_max_up", lo=-1.0, hi=1.0)
+        self.in_range("travel_pose_noise_rad", "travel_yaw_range_rad", "travel_roll_range_rad", lo=0.0)
+        self.in_range("max_attempts", lo=1)
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datagen._cli_base import main_for
+from rlmm_core.cli import main_for
 
 COMMANDS = {
     "pretrain": ("training.commands.pretrain", "pretrain the point-cloud flow policy on the il split"),

@@ -1,7 +1,8 @@
 """Typed run configurations, loaded strictly from TOML (``pipelines/training/*.toml``).
 
-Field names equal TOML keys, so a typo fails at load with the offending key; related fields are
-checked together in ``__post_init__``. The defaults are the paper's GPU settings (Appendix C,
+Field names equal TOML keys, so a typo fails at load with the offending key, and values are
+checked against the annotations (``rlmm_core.config.from_table``, the loader of every config);
+related fields are checked together in ``__post_init__``. The defaults are the paper's GPU settings (Appendix C,
 Table "Principal training and reward hyperparameters"); ``pipelines/training/cpu_small.toml``
 shrinks widths, point stages, batch and budgets for this 2-core machine.
 """
@@ -10,12 +11,12 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from datagen.resources import named_toml, resource_dir
+from rlmm_core.config import from_table
 from training.errors import ConfigError
 
 HORIZON = 50  # H, waypoints per chunk (Appendix C)
@@ -174,46 +175,7 @@ class TrainingConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "config") -> "TrainingConfig":
-        return _build(cls, d, where)
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
-        elem = args[0]
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, elem, where) for v in value)
-        if len(value) != len(args):
-            raise ConfigError(f"{where}: expected {len(args)} values, got {list(value)}")
-        return tuple(_coerce(v, a, where) for v, a in zip(value, args))
-    if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
-        return float(value)
-    if tp is int and isinstance(value, int) and not isinstance(value, bool):
-        return value
-    if tp in (str, bool) and isinstance(value, tp):
-        return value
-    raise ConfigError(f"{where}: expected {getattr(tp, '__name__', tp)}, got {value!r}")
-
-
-def _build(cls: type, d: dict[str, Any], where: str) -> Any:
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: expected a table, got {d!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(names))})")
-    kwargs = {}
-    for key, value in d.items():
-        tp = hints[key]
-        if dataclasses.is_dataclass(tp):
-            kwargs[key] = _build(tp, value, f"{where}.{key}")
-        else:
-            kwargs[key] = _coerce(value, tp, f"{where}.{key}")
-    return cls(**kwargs)
+        return from_table(cls, d, where, ConfigError)
 
 
 TRAINING_CONFIGS_DIR = resource_dir("pipelines") / "training"
@@ -230,4 +192,4 @@ def load_config(path: str | Path) -> TrainingConfig:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return _build(TrainingConfig, data, str(path))
+    return from_table(TrainingConfig, data, str(path), ConfigError)

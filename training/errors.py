@@ -1,8 +1,8 @@
-"""Training-side user errors: one clear line from the CLI (see ``datagen._cli_base``)."""
+"""Training-side user errors: one clear line from the CLI (see ``rlmm_core.cli``)."""
 
 from __future__ import annotations
 
-from datagen._cli_base import UserError
+from rlmm_core.errors import UserError
 
 
 class TrainingError(UserError):

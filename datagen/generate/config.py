@@ -25,6 +25,7 @@ from typing import Any
 
 from datagen.errors import DatagenError
 from datagen.resources import named_toml, resource_dir
+from rlmm_core.config import StrictConfig, from_table
 
 PIPELINES_DIR = resource_dir("pipelines")
 #: Candidate-task streams and the split each feeds. ``rl_sub`` are relaxed-mode plans.
@@ -39,8 +40,11 @@ def _check(cond: bool, msg: str) -> None:
 
 
 @dataclass(frozen=True)
-class PerScene:
+class PerScene(StrictConfig):
     """Trajectories per scene at scale 1 (the paper's sizes over 30 + 30 scenes)."""
+
+    SECTION = "generate.per_scene"
+    ERROR = DatagenError
 
     il: int = 300
     rl: int = 250  # high quality; suboptimal ones come from suboptimal_ratio
@@ -48,15 +52,18 @@ class PerScene:
     unseen: int = 30
     real: int = 10  # per imported real map (the paper: 10 trials in each of 10 maps)
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            _check(isinstance(v, int) and v >= 0, f"generate.per_scene.{f.name} must be an int >= 0, got {v!r}")
+            _check(v >= 0, f"generate.per_scene.{f.name} must be an int >= 0, got {v!r}")
 
 
 @dataclass(frozen=True)
-class GenerateConfig:
+class GenerateConfig(StrictConfig):
     """The ``[generate]`` table. Field names are the TOML keys."""
+
+    SECTION = "generate"
+    ERROR = DatagenError
 
     scenes: int = 30  # training scenes (il, rl, seen); the paper's 30 PhyScene rooms
     unseen_scenes: int = -1  # disjoint scenes for the unseen split; -1: as many as ``scenes``
@@ -93,16 +100,13 @@ class GenerateConfig:
     planner: str = "planner.expert:ExpertPlanner"
     labeller: str = "planner.quality:label"
 
-    def __post_init__(self) -> None:
-        if isinstance(self.per_scene, dict):
-            object.__setattr__(self, "per_scene", _strict(PerScene, self.per_scene, "generate.per_scene"))
-        object.__setattr__(self, "workspace_box", tuple(float(v) for v in self.workspace_box))
-        _check(isinstance(self.scenes, int) and self.scenes >= 1, f"generate.scenes must be an int >= 1, got {self.scenes!r}")
-        _check(isinstance(self.unseen_scenes, int) and self.unseen_scenes >= -1,
+    def check(self) -> None:
+        _check(self.scenes >= 1, f"generate.scenes must be an int >= 1, got {self.scenes!r}")
+        _check(self.unseen_scenes >= -1,
                f"generate.unseen_scenes must be an int >= 0 (or -1: same as scenes), got {self.unseen_scenes!r}")
         _check(0 <= self.suboptimal_ratio <= 10, f"generate.suboptimal_ratio must be in [0, 10], got {self.suboptimal_ratio}")
         _check(0 < self.scale <= 100, f"generate.scale must be in (0, 100], got {self.scale}")
-        _check(isinstance(self.seed, int) and 0 <= self.seed < 2**31, f"generate.seed must be an int in [0, 2^31), got {self.seed!r}")
+        _check(0 <= self.seed < 2**31, f"generate.seed must be an int in [0, 2^31), got {self.seed!r}")
         _check(1 <= self.batch_size <= 1000, f"generate.batch_size must be in 1..1000, got {self.batch_size}")
         _check(0 < self.expected_yield <= 1, f"generate.expected_yield must be in (0, 1], got {self.expected_yield}")
         _check(self.max_candidates_factor >= 1, f"generate.max_candidates_factor must be >= 1, got {self.max_candidates_factor}")
@@ -111,13 +115,14 @@ class GenerateConfig:
         _check(len(self.workspace_box) == 6 and all(self.workspace_box[i] < self.workspace_box[i + 3] for i in range(3)),
                f"generate.workspace_box must be [xmin, ymin, zmin, xmax, ymax, zmax] with min < max, got {list(self.workspace_box)}")
         _check(self.scene_pool_points >= 2048, f"generate.scene_pool_points must be >= 2048, got {self.scene_pool_points}")
-        _check(isinstance(self.workers, int) and self.workers >= 0, f"generate.workers must be an int >= 0 (0: all cores), got {self.workers!r}")
+        _check(self.workers >= 0, f"generate.workers must be an int >= 0 (0: all cores), got {self.workers!r}")
         _check(self.executor in EXECUTORS, f"generate.executor must be one of {list(EXECUTORS)}, got {self.executor!r}")
         _check(self.task_timeout_s > 0, f"generate.task_timeout_s must be > 0, got {self.task_timeout_s}")
         for k in ("planner", "labeller"):
             v = getattr(self, k)
-            _check(isinstance(v, str) and v.count(":") == 1, f"generate.{k} must be 'module:attribute', got {v!r}")
+            _check(v.count(":") == 1, f"generate.{k} must be 'module:attribute', got {v!r}")
         _check(1 <= self.rows_per_shard <= 2048, f"generate.rows_per_shard must be in 1..2048 (the writer's maximum), got {self.rows_per_shard}")
+        self.in_range("min_base_path_m", "suboptimal_max_goal_error_m", "suboptimal_min_motion_m", lo=0.0)
 
     # ------------------------------------------------------------------ derived sizes
     @property
@@ -155,27 +160,17 @@ def _scaled(n: float, scale: float) -> int:
     return 0 if x <= 0 else max(1, int(round(x)))
 
 
-def _strict(cls, data: Any, where: str):
-    if not isinstance(data, dict):
-        raise DatagenError(f"[{where}] must be a table, got {type(data).__name__}")
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise DatagenError(f"[{where}] has unknown key(s) {unknown}; known: {sorted(known)}")
-    try:
-        return cls(**data)
-    except TypeError as e:
-        raise DatagenError(f"[{where}]: {e}") from None
-
-
 @dataclass(frozen=True)
-class RealConfig:
+class RealConfig(StrictConfig):
     """The ``[real]`` table: imported real maps for the ``real`` evaluation split.
 
     ``files``: meshes or point-cloud maps (``datagen scenes --import`` formats), relative
     paths resolved against the pipeline file's folder (``--real`` on the command line:
     against the working directory); ``[real.import]``: ``ImportConfig`` keys. Scenes are
     identified by content (sha256), so moving a file does not change the dataset."""
+
+    SECTION = "real"
+    ERROR = DatagenError
 
     files: tuple[str, ...] = ()
     import_config: dict[str, Any] = field(default_factory=dict)
@@ -292,6 +287,6 @@ def load_pipeline(path_or_name: str | Path) -> Pipeline:
     unknown = sorted(set(data) - {"generate", "planner", "tasks", "scenes", "real"})
     if unknown:
         raise DatagenError(f"{p}: unknown table(s) {unknown}; known: ['generate', 'planner', 'real', 'scenes', 'tasks']")
-    gen = _strict(GenerateConfig, data.get("generate", {}), "generate")
+    gen = from_table(GenerateConfig, data.get("generate", {}), "generate", DatagenError)
     real = _real_table(data.get("real", {}), p.parent)
     return Pipeline(p.stem, gen, data.get("planner", {}), data.get("tasks", {}), data.get("scenes", {}), real).check()

@@ -1,15 +1,15 @@
 """Typed configuration of scene generation and import; each checks itself on creation.
 
-Field names are the TOML keys a pipeline file would use (``[scenes.grid]``,
-``[scenes.procedural]``, ``[scenes.import]``); ``from_dict`` rejects unknown keys.
+Field names are the TOML keys a pipeline file would use (``[scenes]``, ``[scenes.grid]``,
+``[real.import]``); ``from_dict`` rejects unknown keys and wrong types (``rlmm_core.config``).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from dataclasses import dataclass, field
 
 from datagen.errors import DatagenError
+from rlmm_core.config import StrictConfig
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -21,22 +21,15 @@ def _range(name: str, r: tuple[float, float], lo: float = 0.0) -> None:
     _check(len(r) == 2 and lo <= r[0] <= r[1], f"{name} must be [min, max] with {lo} <= min <= max, got {list(r)}")
 
 
-class _Config:
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]):
-        known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(d) - known)
-        _check(not unknown, f"{cls.__name__}: unknown keys {unknown} (known: {sorted(known)})")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return cls(**kw)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)  # type: ignore[call-overload]
+class _Config(StrictConfig):
+    ERROR = DatagenError
 
 
 @dataclass(frozen=True)
 class GridConfig(_Config):
     """Resolution and extent of the ESDF and the floor plan (shared by every scene kind)."""
+
+    SECTION = "grid"
 
     esdf_resolution_m: float = 0.05
     # z range of the ESDF: the arm on the 0.155 m base reaches ~1.3 m; 2.0 m covers it with room.
@@ -57,7 +50,7 @@ class GridConfig(_Config):
     # size check against wrong units: no scene is wider than this
     max_extent_m: float = 100.0
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         _check(0.005 <= self.esdf_resolution_m <= 0.5, f"esdf_resolution_m must be in [0.005, 0.5], got {self.esdf_resolution_m}")
         _check(0.005 <= self.floor_resolution_m <= 0.5, f"floor_resolution_m must be in [0.005, 0.5], got {self.floor_resolution_m}")
         _check(self.esdf_z_max_m - self.esdf_z_min_m >= 2 * self.esdf_resolution_m, "esdf z range is shorter than two voxels")
@@ -72,6 +65,8 @@ class ProceduralConfig(_Config):
     """Procedural houses: a rectangle split into rooms, doorways, furniture against walls and
     in the open. Defaults give 2-3 rooms, 6-12 m across, doorways wide enough that the
     0.685 x 0.57 m base (circumscribed radius 0.446 m) drives through at any heading."""
+
+    SECTION = "scenes"
 
     width_m: tuple[float, float] = (7.0, 12.0)
     depth_m: tuple[float, float] = (5.5, 9.0)
@@ -89,7 +84,7 @@ class ProceduralConfig(_Config):
     min_free_fraction: float = 0.2
     grid: GridConfig = field(default_factory=GridConfig)
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         _range("width_m", self.width_m, 3.0)
         _range("depth_m", self.depth_m, 3.0)
         _check(1 <= self.rooms[0] <= self.rooms[1] <= 4, f"rooms must be [min, max] within 1..4, got {list(self.rooms)}")
@@ -97,13 +92,16 @@ class ProceduralConfig(_Config):
         _range("furniture_per_room", self.furniture_per_room)
         _check(self.wall_height_m > self.door_height_m > 1.0, "need wall_height_m > door_height_m > 1.0")
         _check(0 < self.wall_thickness_m < 0.5, f"wall_thickness_m must be in (0, 0.5), got {self.wall_thickness_m}")
-        if isinstance(self.grid, dict):
-            object.__setattr__(self, "grid", GridConfig.from_dict(self.grid))
+        self.in_range("min_room_side_m", "door_clearance_m", lo=0.0)
+        self.in_range("placement_tries", lo=1)
+        self.in_range("min_free_fraction", lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)
 class ImportConfig(_Config):
     """Importing a room from mesh files or a point-cloud map."""
+
+    SECTION = "import"
 
     units: str = "m"  # m, cm, mm
     up: str = "z"  # z, y (y-up files are turned so that y becomes z)
@@ -147,7 +145,7 @@ class ImportConfig(_Config):
     region_categories: tuple[str, ...] = ("table", "desk", "counter", "shelf", "cabinet", "surface")
     grid: GridConfig = field(default_factory=GridConfig)
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         _check(self.units in UNIT_SCALE, f"units must be one of {sorted(UNIT_SCALE)}, got {self.units!r}")
         _check(self.up in ("z", "y"), f"up must be 'z' or 'y', got {self.up!r}")
         _check(0 < self.coacd_threshold <= 1, f"coacd_threshold must be in (0, 1], got {self.coacd_threshold}")
@@ -160,8 +158,8 @@ class ImportConfig(_Config):
         _check(self.floor_gap_m >= 0 and self.min_voxel_points >= 1, "need floor_gap_m >= 0 and min_voxel_points >= 1")
         _check(0.002 <= self.surface_sample_m <= 0.1, f"surface_sample_m must be in [0.002, 0.1], got {self.surface_sample_m}")
         _check(self.small_object_m >= 0, "small_object_m must be >= 0")
-        if isinstance(self.grid, dict):
-            object.__setattr__(self, "grid", GridConfig.from_dict(self.grid))
+        self.in_range("floor_slab_m", "convex_fill", "points_voxel_m", lo=0.0)
+        self.in_range("convex_fill", hi=1.0)
 
 
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}

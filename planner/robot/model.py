@@ -21,13 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
+from rlmm_core.errors import UserError
+
 ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
 DOF = 9  # [x, y, theta, q1..q6]
 BASE_BODY = "base"
 
 
-class RobotError(ValueError):
-    """A user-facing problem with a robot file or a configuration."""
+class RobotError(UserError, ValueError):
+    """A user-facing problem with a robot file or a configuration (a user error: one line
+    from every CLI; still a ValueError for callers that check values)."""
 
 
 # ----------------------------------------------------------------------------- chain program

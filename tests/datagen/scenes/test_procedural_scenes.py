@@ -88,7 +88,7 @@ def test_config_checks_itself():
 
     with pytest.raises(DatagenError, match="door_width_m"):
         ProceduralConfig(door_width_m=(0.5, 0.6))
-    with pytest.raises(DatagenError, match="unknown keys"):
+    with pytest.raises(DatagenError, match="unknown key.*widht_m"):
         ProceduralConfig.from_dict({"widht_m": [7, 9]})
 
 

@@ -11,25 +11,10 @@ import argparse
 import importlib
 import sys
 
+from rlmm_core.errors import UserError
 
-class UserError(Exception):
-    """A mistake the user can fix (bad flag, missing file, wrong format): shown as one line."""
-
-
-def _user_error_types() -> tuple[type[BaseException], ...]:
-    types: list[type[BaseException]] = [UserError, FileNotFoundError, PermissionError, IsADirectoryError]
-    try:
-        from planner.robot.model import RobotError
-
-        types.append(RobotError)
-    except Exception:  # pragma: no cover - import problems are bugs, reported below
-        pass
-    for mod, name in (("planner.errors", "PlannerUserError"), ("datagen.errors", "DatagenError")):
-        try:
-            types.append(getattr(importlib.import_module(mod), name))
-        except Exception:
-            pass
-    return tuple(types)
+#: What a command may raise for a user's mistake: ours, and a path that is missing or not readable.
+USER_ERRORS = (UserError, FileNotFoundError, PermissionError, IsADirectoryError)
 
 
 def main_for(prog: str, description: str, commands: dict[str, tuple[str, str]], argv=None) -> int:
@@ -53,7 +38,7 @@ def main_for(prog: str, description: str, commands: dict[str, tuple[str, str]], 
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
-    except _user_error_types() as e:  # one clear line, no traceback
+    except USER_ERRORS as e:  # one clear line, no traceback
         msg = str(e) if not isinstance(e, OSError) or not e.filename else f"{e.strerror}: {e.filename}"
         print(f"{prog} {args.command}: error: {msg}", file=sys.stderr)
         return 2

@@ -1,4 +1,7 @@
-"""``planner plan``: sample one task in one scene, plan it, label it, draw it."""
+"""``planner plan``: sample one task in one scene, plan it, label it, draw it.
+
+It sits in ``datagen`` because it loads scenes (``datagen.scenes``); the ``planner`` CLI
+lists it by module name, so the planner package itself never imports upward."""
 
 from __future__ import annotations
 
@@ -9,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.errors import PlannerUserError
+from datagen.errors import DatagenError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -27,16 +30,16 @@ def load_scene(scene_id: str, store: Path | None):
         from datagen.scenes.store import SceneStore
 
         if not store.is_dir():
-            raise PlannerUserError(f"scene store {store} is not a directory")
+            raise DatagenError(f"scene store {store} is not a directory")
         st = SceneStore(store)
         if scene_id not in st:
-            raise PlannerUserError(f"scene {scene_id!r} not in {store} (has {len(st.ids())}: {', '.join(st.ids()[:5])}...)")
+            raise DatagenError(f"scene {scene_id!r} not in {store} (has {len(st.ids())}: {', '.join(st.ids()[:5])}...)")
         return st.load(scene_id)
     if scene_id.startswith("proc-") and scene_id[5:].isdigit():
         from datagen.scenes import generate
 
         return generate(int(scene_id[5:]))
-    raise PlannerUserError(f"scene id {scene_id!r}: use proc-<seed>, or give --store for other ids")
+    raise DatagenError(f"scene id {scene_id!r}: use proc-<seed>, or give --store for other ids")
 
 
 def run(args) -> int:
@@ -57,7 +60,7 @@ def run(args) -> int:
     task = planner.make_task(scene, rng, f"{scene.id}-{args.seed}", args.seed, rej)
     t_task = time.perf_counter() - t1
     if task is None:
-        raise PlannerUserError(f"no feasible task found in {scene.id} with seed {args.seed} (rejections: {rej.as_dict()})")
+        raise DatagenError(f"no feasible task found in {scene.id} with seed {args.seed} (rejections: {rej.as_dict()})")
     plan = planner.plan(scene, task, args.mode, rng)
     lab = label(robot, scene.collision_world(), plan.dense(), task, plan.success)
     m = lab.metrics
