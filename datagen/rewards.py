@@ -51,12 +51,13 @@ def goal_component(robot: RobotModel, q_last: np.ndarray, target_goal_points: np
     return float(T.goal_reward(d)), d
 
 
-def lim_component(q: np.ndarray) -> tuple[float, float, float]:
-    """(r~_lim, L_slip, L_kappa) of eqs. lim_reward, slip_reward, curvature_reward on ``q`` [H, 9]."""
+def lim_component(robot: RobotModel, q: np.ndarray) -> tuple[float, float, float]:
+    """(r~_lim, L_slip, L_kappa) of eqs. lim_reward, slip_reward, curvature_reward on ``q`` [H, 9],
+    with the robot file's kappa_max."""
     q = np.asarray(q, dtype=np.float64)
     dx, dy, mid, dth = T.base_deltas(q[:, 0], q[:, 1], q[:, 2])
     l_slip = -float(np.mean(T.slip_terms(dx, dy, mid)))
-    l_kappa = -float(np.mean(T.curvature_penalty(T.curvature(dx, dy, dth))))
+    l_kappa = -float(np.mean(T.curvature_penalty(T.curvature(dx, dy, dth), robot.kappa_max)))
     return l_slip + T.LAMBDA_KAPPA * l_kappa, l_slip, l_kappa
 
 
@@ -84,6 +85,6 @@ def raw_rewards(robot: RobotModel, esdf, chunk_q: np.ndarray, target_goal_points
         raise ValueError(f"chunk must be [H >= 3, 9], got {q.shape}")
     spheres = K.sphere_centers(robot, q)  # [H, S, 3]
     goal, d = goal_component(robot, q[-1], target_goal_points)
-    lim, slip, kappa = lim_component(q)
+    lim, slip, kappa = lim_component(robot, q)
     return RawRewards(goal=goal, lim=lim, colli=colli_component(robot, esdf, spheres), smooth=smooth_component(spheres),
                       joint=joint_component(robot, q), d_goal_m=d, slip=slip, curvature=kappa)

@@ -53,13 +53,14 @@ DEFECTS = ("goal", "collision", "self_collision", "clearance", "non_smooth", "cu
 class LabelParams:
     """Every number the label rule uses (the module constants above are its defaults). A
     dataset's manifest stores them (``labels.parameters``), so anyone can relabel its rows
-    with the same rule (``benchmarks/relabel_dataset.py``)."""
+    with the same rule (``benchmarks/relabel_dataset.py``). ``kappa_max_per_m`` has no
+    default: it is the robot file's (``for_robot``), never a copy."""
 
+    kappa_max_per_m: float  # the robot file's kappa_max
     pos_tol_m: float = POS_TOL_M
     rot_tol_rad: float = ROT_TOL_RAD
     clearance_defect_m: float = CLEARANCE_DEFECT_M
     slip_tol: float = SLIP_TOL
-    kappa_max_per_m: float = 2.0  # the robot file's kappa_max (label_params(robot) fills it)
     kappa_tol_per_m: float = KAPPA_TOL
     min_segment_m: float = MIN_SEGMENT_M
     joint_tol_rad: float = JOINT_TOL_RAD
@@ -174,11 +175,11 @@ def kink_ratio(P: np.ndarray, dd2: np.ndarray | None = None, params: LabelParams
     """Largest ``|second difference| / step`` over the sphere paths ``P`` [H, S, 3] where
     the second difference is at least NON_SMOOTH_MIN_M (0 when none is): ``KINK_RATIO``.
     ``dd2``: ``sphere_second_differences(P)`` when the caller has it already."""
-    lp = params or LabelParams()
+    min_step, min_dd = (params.kink_min_step_m, params.non_smooth_min_m) if params else (KINK_MIN_STEP_M, NON_SMOOTH_MIN_M)
     dd = np.sqrt(C.sphere_second_differences(P) if dd2 is None else dd2)  # [H-2, S]
     step = np.linalg.norm(np.diff(P, axis=0), axis=-1)  # [H-1, S]
-    ratio = dd / np.maximum(np.maximum(step[1:], step[:-1]), lp.kink_min_step_m)
-    big = dd >= lp.non_smooth_min_m
+    ratio = dd / np.maximum(np.maximum(step[1:], step[:-1]), min_step)
+    big = dd >= min_dd
     return float(ratio[big].max()) if big.any() else 0.0
 
 

@@ -5,7 +5,6 @@ from .terms import (  # noqa: F401
     D_MAX,
     EPS,
     EPS_C,
-    KAPPA_MAX,
     LAMBDA_KAPPA,
     base_deltas,
     collision_penalty,

@@ -20,7 +20,6 @@ import numpy as np
 # ---- constants of Appendix A (also in the paper's Table of hyperparameters)
 D_MAX = 0.20  # goal-reward truncation distance d_max, m
 LAMBDA_KAPPA = 0.1  # weight of the curvature penalty inside r_lim
-KAPPA_MAX = 2.0  # maximum curvature, 1/m (minimum turning radius 0.5 m)
 BETA_KAPPA = 10.0  # softplus sharpness
 EPS_C = 0.05  # collision safety margin epsilon_c, m
 EPS = 1e-6  # numerical epsilon in slip, curvature and normalization
@@ -147,8 +146,9 @@ def curvature(dx, dy, dtheta, eps: float = EPS):
     return o.abs(dtheta) / (o.sqrt(dx * dx + dy * dy) + eps)
 
 
-def curvature_penalty(kappa, kappa_max: float = KAPPA_MAX, beta: float = BETA_KAPPA):
-    """softplus(beta (kappa - kappa_max)) / beta, per segment (eq. curvature_reward)."""
+def curvature_penalty(kappa, kappa_max: float, beta: float = BETA_KAPPA):
+    """softplus(beta (kappa - kappa_max)) / beta, per segment (eq. curvature_reward);
+    ``kappa_max`` is the robot file's (``RobotModel.kappa_max``: 2 m^-1 for the Z1 on the Tracer)."""
     o = ops_for(kappa)
     return o.softplus(beta * (kappa - kappa_max)) / beta
 

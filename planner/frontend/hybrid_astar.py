@@ -165,7 +165,7 @@ def hybrid_astar(
     start: np.ndarray,
     goal: np.ndarray,
     *,
-    kappa_max: float = 2.0,
+    kappa_max: float,  # the robot file's (RobotModel.kappa_max)
     step: float = 0.25,
     xy_tol: float = 0.3,
     heading_tol: float = 0.6,

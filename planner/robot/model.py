@@ -212,17 +212,32 @@ class RobotModel:
                 box.apply_translation((hi + lo) / 2)
                 parts.append(box)
             return trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0]
-        mesh_name = self.spec.get("meshes", {}).get(body) or _default_mesh_name(body)
-        m = trimesh.load(self.mesh_dir / mesh_name, force="mesh")
-        return m
+        mesh_name = _mesh_name(self.spec, self.mesh_dir, body)
+        if mesh_name is None:
+            raise RobotError(f"no collision mesh known for body {body!r}")
+        return trimesh.load(self.mesh_dir / mesh_name, force="mesh")
 
 
-def _default_mesh_name(body: str) -> str:
-    if body.startswith("link"):
-        return f"z1_Link{body[4:]}.STL"
-    if body.startswith("gripper"):
-        return f"z1_{body[0].upper()}{body[1:]}.STL"
-    raise RobotError(f"no collision mesh known for body {body!r}")
+def _mesh_name(spec: dict, mesh_dir: Path, body: str) -> str | None:
+    """The collision mesh file of an arm body: the robot file's ``[meshes]`` entry, else the
+    one file in ``mesh_dir`` whose name ends with the body's (case-insensitive: the Z1's
+    ``link01`` -> ``z1_Link01.STL``), else None (the body has no collision geometry)."""
+    if body in spec.get("meshes", {}):
+        return spec["meshes"][body]
+    hits = sorted(f.name for f in mesh_dir.glob("*") if f.stem.lower().endswith(body.lower())) if mesh_dir.is_dir() else []
+    return hits[0] if len(hits) == 1 else None
+
+
+def _collision_bodies(model, spec: dict, mesh_dir: Path) -> list[str]:
+    """The robot's collision bodies in chain order: the base, then the robot file's
+    ``[arm] bodies`` or else every arm body frame that has a collision mesh (the URDF's root
+    link, ``world`` on the Z1, has none); nothing here names a particular arm."""
+    import pinocchio as pin
+
+    if "bodies" in spec["arm"]:
+        return [BASE_BODY] + list(spec["arm"]["bodies"])
+    names = [f.name for f in model.frames if f.type == pin.FrameType.BODY and f.name != BASE_BODY]
+    return [BASE_BODY] + [n for n in dict.fromkeys(names) if _mesh_name(spec, mesh_dir, n) is not None]
 
 
 # ----------------------------------------------------------------------------- loading
@@ -369,7 +384,10 @@ def _load(path: Path, require_spheres: bool) -> RobotModel:
     if "riser" in b:
         c, sz = np.asarray(b["riser"]["center_xy_m"], float), np.asarray(b["riser"]["size_m"], float)
         base_boxes.append(np.array([[c[0] - sz[0] / 2, c[1] - sz[1] / 2, b["height_m"]], [c[0] + sz[0] / 2, c[1] + sz[1] / 2, b["height_m"] + sz[2]]]))
-    bodies = [BASE_BODY] + [n for n in ("link00", "link01", "link02", "link03", "link04", "link05", "link06", "gripperStator", "gripperMover") if n in frames]
+    bodies = _collision_bodies(model, spec, mesh_dir)
+    missing = [n for n in bodies if n not in frames]
+    if missing:
+        raise RobotError(f"{path}: bodies {missing} are not frames of the robot's model")
 
     spheres = None
     sphere_path = path.parent / spec["spheres"]["file"]

@@ -44,7 +44,7 @@ def test_slip_and_curvature_hand_cases():
     dx, dy, mid, dth = C.base_deltas(np.array([0.0, 0.1]), np.array([0.0, 0.0]), np.array([0.0, 0.5]))
     k = C.curvature(dx, dy, dth)[0]
     assert k == pytest.approx(0.5 / (0.1 + 1e-6))
-    assert C.curvature_penalty(np.array(k)) == pytest.approx(np.logaddexp(0, 10 * (k - 2)) / 10)
+    assert C.curvature_penalty(np.array(k), 2.0) == pytest.approx(np.logaddexp(0, 10 * (k - 2)) / 10)
     # heading wrap: 3.1 -> -3.1 is a 0.083 rad turn, not 6.2
     _, _, _, dth = C.base_deltas(np.zeros(2), np.zeros(2), np.array([3.1, -3.1]))
     assert abs(dth[0]) == pytest.approx(2 * math.pi - 6.2, abs=1e-9)
@@ -64,11 +64,11 @@ def test_numpy_and_casadi_terms_agree():
     x, y, th = rng.normal(size=(3, 12))
     X = ca.SX.sym("x", 1, 12), ca.SX.sym("y", 1, 12), ca.SX.sym("t", 1, 12)
     dx, dy, mid, dth = C.base_deltas(*X)
-    g = ca.Function("g", list(X), [C.slip_terms(dx, dy, mid), C.curvature_penalty(C.curvature(dx, dy, dth))])
+    g = ca.Function("g", list(X), [C.slip_terms(dx, dy, mid), C.curvature_penalty(C.curvature(dx, dy, dth), 2.0)])
     out = g(x[None], y[None], th[None])
     ndx, ndy, nmid, ndth = C.base_deltas(x, y, th)
     np.testing.assert_allclose(np.asarray(out[0]).ravel(), C.slip_terms(ndx, ndy, nmid), atol=1e-12)
-    np.testing.assert_allclose(np.asarray(out[1]).ravel(), C.curvature_penalty(C.curvature(ndx, ndy, ndth)), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(out[1]).ravel(), C.curvature_penalty(C.curvature(ndx, ndy, ndth), 2.0), atol=1e-12)
 
 
 def test_sphere_second_difference_sum_matches_array_form():
