@@ -19,9 +19,7 @@ from datagen.resources import named_toml, resource_dir
 from rlmm_core.config import from_table
 from training.errors import ConfigError
 
-HORIZON = 50  # H, waypoints per chunk (Appendix C)
-ACTION_DIM = 9  # d = d_w: x, y, theta + six Z1 joints
-GOAL_DIM = 3 + 4 + 3 * 4  # obs_goal: pos, quat_wxyz, G = 4 goal points
+from planner.robot.model import DOF as ACTION_DIM  # d = d_w: x, y, theta + the arm joints (the robot's)
 
 
 @dataclass
@@ -38,8 +36,19 @@ class ModelConfig:
     flow_layers: int = 4
     critic_layers: int = 2
     steer_layers: int = 2
+    # the dataset's dims (manifest ``dims``), set by ``training pretrain`` from the dataset and
+    # kept in every checkpoint's config: H waypoints per chunk, G gripper goal points
+    horizon: int = 50
+    goal_points: int = 4
+
+    @property
+    def goal_dim(self) -> int:
+        """Width of ``obs_goal``: position, quaternion wxyz, G goal points."""
+        return 3 + 4 + 3 * self.goal_points
 
     def __post_init__(self) -> None:
+        if self.horizon < 3 or self.goal_points < 3:
+            raise ConfigError(f"model: horizon {self.horizon} and goal_points {self.goal_points} must be >= 3")
         if len(self.stage_points) != len(self.stage_dims):
             raise ConfigError(f"model: stage_points {self.stage_points} and stage_dims {self.stage_dims} differ in length")
         if self.sampling not in ("fps", "grid"):

@@ -20,7 +20,7 @@ import torch
 from tqdm import tqdm
 
 from training.checkpoint import config_of, flow_policy_from, load_checkpoint, save_checkpoint
-from training.configs import ACTION_DIM, HORIZON, TrainingConfig
+from training.configs import ACTION_DIM, TrainingConfig
 from training.errors import TrainingError
 from training.models.flow_policy import FlowPolicy, logit_normal_time
 
@@ -137,7 +137,7 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             batch_in_epoch = i + 1
             losses.append(loss.item())
             bar.update(1)
-            bar.set_postfix(loss=f"{loss.item():.2f}", per_entry=f"{loss.item() / (HORIZON * ACTION_DIM):.4f}", epoch=epoch)
+            bar.set_postfix(loss=f"{loss.item():.2f}", per_entry=f"{loss.item() / (cfg.model.horizon * ACTION_DIM):.4f}", epoch=epoch)
             if pc.log_every and step % pc.log_every == 0 and not progress:
                 log(f"step {step} epoch {epoch} loss {loss.item():.3f} ({(time.perf_counter() - t0) / len(losses):.3f} s/step)")
             if pc.ckpt_every and step % pc.ckpt_every == 0:

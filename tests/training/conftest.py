@@ -82,8 +82,9 @@ def source() -> SyntheticSource:
     return SyntheticSource()
 
 
-def write_tiny_dataset(root, n_points: int = 128, sizes: dict | None = None, seed: int = 0):
-    """A real on-disk dataset (DatasetWriter, synthetic rows) of ``n_points`` points per observation."""
+def write_tiny_dataset(root, n_points: int = 128, sizes: dict | None = None, seed: int = 0, horizon: int | None = None):
+    """A real on-disk dataset (DatasetWriter, synthetic rows) of ``n_points`` points per observation
+    (and ``horizon`` waypoints per chunk; default the schema's H)."""
     from pathlib import Path
 
     import numpy as np
@@ -95,7 +96,7 @@ def write_tiny_dataset(root, n_points: int = 128, sizes: dict | None = None, see
 
     sizes = sizes or {"il": 32, "rl": 32, "seen": 8, "unseen": 8}
     robot_file = Path(__file__).resolve().parents[2] / "planner" / "robots" / "z1_tracer.toml"
-    dims = {"N": n_points}
+    dims = {"N": n_points, **({"H": horizon} if horizon else {})}
     scenes = synthetic_scenes(2) + synthetic_scenes(1, "unseen")
     rng = np.random.default_rng(seed)
     w = DatasetWriter(Path(root), {"seed": seed}, robot_info_from_file(robot_file), scenes, dims=dims,

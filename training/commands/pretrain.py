@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 NAME = "pretrain"
@@ -36,7 +37,9 @@ def run(args: argparse.Namespace) -> int:
         cfg.pretrain.eval_every = args.eval_every
         cfg.pretrain.__post_init__()
     torch.manual_seed(cfg.pretrain.seed)
-    _, batches = open_split(args.dataset, "il", cfg.pretrain.batch_size, shuffle=True, seed=cfg.pretrain.seed)
+    ds, batches = open_split(args.dataset, "il", cfg.pretrain.batch_size, shuffle=True, seed=cfg.pretrain.seed)
+    # the networks' H and G are the dataset's (its manifest dims), not constants of the code
+    cfg.model = dataclasses.replace(cfg.model, horizon=int(ds.dims["H"]), goal_points=int(ds.dims["G"]))
     stats, source = None, None
     if not args.resume:
         stats = stats_from_json(args.dataset, "il")

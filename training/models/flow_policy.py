@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from training.configs import ACTION_DIM, GOAL_DIM, HORIZON, ModelConfig
+from training.configs import ACTION_DIM, ModelConfig
 from training.models.layers import MLP, Block, sinusoidal_embedding
 from training.models.point_transformer import ObservationEncoder, ObsFeatures
 
@@ -27,7 +27,7 @@ STD_FLOOR = 1e-3  # per-channel std floor, so a (near) constant channel cannot b
 
 def build_encoder(cfg: ModelConfig) -> ObservationEncoder:
     return ObservationEncoder(cfg.stage_points, cfg.stage_dims, cfg.knn_k, cfg.width, cfg.sampling,
-                              cfg.stage_voxel_m, state_dim=6, goal_dim=GOAL_DIM)
+                              cfg.stage_voxel_m, state_dim=6, goal_dim=cfg.goal_dim)
 
 
 def logit_normal_time(n: int, mu: float, sigma: float, generator: torch.Generator | None = None,
@@ -47,7 +47,8 @@ class FlowPolicy(nn.Module):
         self.register_buffer("action_mean", torch.as_tensor(action_mean, dtype=torch.float32).reshape(ACTION_DIM))
         self.register_buffer("action_std", torch.as_tensor(action_std, dtype=torch.float32).reshape(ACTION_DIM).clamp_min(STD_FLOOR))
         self.action_in = nn.Linear(ACTION_DIM, D)
-        self.pos = nn.Parameter(torch.randn(1, HORIZON, D) * 0.02)
+        self.horizon = cfg.horizon  # H of the dataset it is trained on
+        self.pos = nn.Parameter(torch.randn(1, cfg.horizon, D) * 0.02)
         self.time_mlp = MLP((D, D, D))
         self.blocks = nn.ModuleList(Block(D, cfg.heads, cross=True) for _ in range(cfg.flow_layers))
         self.ln_out = nn.LayerNorm(D)
@@ -114,7 +115,7 @@ class FlowPolicy(nn.Module):
         feat = self.encode(batch)
         B = feat.cond.shape[0]
         if w is None:
-            w = torch.randn(B, HORIZON, ACTION_DIM, generator=generator, device=feat.cond.device)
+            w = torch.randn(B, self.horizon, ACTION_DIM, generator=generator, device=feat.cond.device)
         a = self.unnormalize(self.decode(feat, w, self.anchor(batch["obs_state"]), steps))
         a[:, 0, :3] = 0.0
         a[:, 0, 3:] = batch["obs_state"].float()

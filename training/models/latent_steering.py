@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from training.configs import ACTION_DIM, HORIZON
+from training.configs import ACTION_DIM
 from training.models.layers import MLP, Block
 from training.models.point_transformer import ObsFeatures
 
@@ -33,7 +33,7 @@ class CascadedLatentSteering(nn.Module):
     """Base-then-arm Transformer steering network over an [H, d_w] latent."""
 
     def __init__(self, width: int, heads: int, layers: int, log_std_min: float, log_std_max: float,
-                 horizon: int = HORIZON):
+                 horizon: int):
         super().__init__()
         self.horizon = horizon
         self.log_std_min, self.log_std_max = log_std_min, log_std_max
@@ -100,6 +100,6 @@ def ctf(w: torch.Tensor, step: int, t_cf: int, lambda_res: float) -> torch.Tenso
     return wc + lambda_res * (w - wc)
 
 
-def expand_latent(w: torch.Tensor, horizon: int = HORIZON) -> torch.Tensor:
+def expand_latent(w: torch.Tensor, horizon: int) -> torch.Tensor:
     """A [B, 1, d_w] horizon-shared latent repeated to the decoder's [B, H, d_w]; [B, H, d_w] unchanged."""
     return w.expand(-1, horizon, -1) if w.shape[1] == 1 else w

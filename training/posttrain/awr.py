@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import torch
 
-from training.configs import HORIZON, TrainingConfig
+from training.configs import TrainingConfig
 from training.models.critics import TokenCritic, polyak_update
 from training.models.flow_policy import FlowPolicy
 from training.models.point_transformer import ObsFeatures
@@ -30,7 +30,7 @@ class AWRMethod(FlowFinetuneMethod):
         m, pc = cfg.model, cfg.posttrain
         self.v = TokenCritic(m.width, m.heads, m.critic_layers, 0, 9)
         self.v_target = frozen_copy(self.v)
-        self.q = TokenCritic(m.width, m.heads, m.critic_layers, HORIZON, 9)
+        self.q = TokenCritic(m.width, m.heads, m.critic_layers, m.horizon, 9)
         self.opt_v, self.opt_q = adam(self.v.parameters(), pc.lr), adam(self.q.parameters(), pc.lr)
 
     def modules(self) -> dict[str, torch.nn.Module]:

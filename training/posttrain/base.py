@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from training.configs import ACTION_DIM, HORIZON, TrainingConfig
+from training.configs import ACTION_DIM, TrainingConfig
 from training.models.flow_policy import FlowPolicy
 from training.models.point_transformer import ObsFeatures
 
@@ -41,14 +41,14 @@ class PosttrainMethod:
         self.flow.encoder.eval()
         return self.flow.encode(batch, prefix)
 
-    def prior(self, B: int, tokens: int = HORIZON) -> torch.Tensor:
-        """w ~ N(0, I) of shape [B, tokens, d_w]."""
-        return torch.randn(B, tokens, ACTION_DIM, generator=self.gen)
+    def prior(self, B: int, tokens: int | None = None) -> torch.Tensor:
+        """w ~ N(0, I) of shape [B, tokens, d_w] (tokens: the policy's H unless given)."""
+        return torch.randn(B, self.flow.horizon if tokens is None else tokens, ACTION_DIM, generator=self.gen)
 
     @torch.no_grad()
     def decode(self, feat: ObsFeatures, w: torch.Tensor, obs_state: torch.Tensor) -> torch.Tensor:
         """pi_dp^W(s, w) -> normalised local chunk [B, 50, 9] (frozen or current flow, no grad)."""
-        return self.flow.decode(feat, w.expand(-1, HORIZON, -1) if w.shape[1] == 1 else w,
+        return self.flow.decode(feat, w.expand(-1, self.flow.horizon, -1) if w.shape[1] == 1 else w,
                                 self.flow.anchor(obs_state), self.steps)
 
     def update(self, batch: dict[str, torch.Tensor], t: int) -> dict[str, float]:
@@ -116,7 +116,7 @@ class FlowFinetuneMethod(PosttrainMethod):
         """Decode fixed-seed noise, so successive evaluation points compare the same a_0."""
         feat = self.encode(batch) if feat is None else feat
         gen = torch.Generator().manual_seed(self.cfg.evaluate.seed)
-        w = torch.randn(feat.cond.shape[0], HORIZON, ACTION_DIM, generator=gen)
+        w = torch.randn(feat.cond.shape[0], self.flow.horizon, ACTION_DIM, generator=gen)
         return self.decode(feat, w, batch["obs_state"])
 
 

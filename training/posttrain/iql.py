@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from training.configs import HORIZON, TrainingConfig
+from training.configs import TrainingConfig
 from training.models.critics import TokenCritic, polyak_update
 from training.models.flow_policy import FlowPolicy
 from training.models.point_transformer import ObsFeatures
@@ -24,7 +24,7 @@ class IQLMethod(FlowFinetuneMethod):
     def __init__(self, cfg: TrainingConfig, flow: FlowPolicy, generator_seed: int = 0):
         super().__init__(cfg, flow, generator_seed)
         m, pc = cfg.model, cfg.posttrain
-        self.q = TokenCritic(m.width, m.heads, m.critic_layers, HORIZON, 9)
+        self.q = TokenCritic(m.width, m.heads, m.critic_layers, m.horizon, 9)
         self.q_target = frozen_copy(self.q)
         self.v = TokenCritic(m.width, m.heads, m.critic_layers, 0, 9)
         self.opt_q, self.opt_v = adam(self.q.parameters(), pc.lr), adam(self.v.parameters(), pc.lr)

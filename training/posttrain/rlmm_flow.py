@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import torch
 
-from training.configs import HORIZON, TrainingConfig
+from training.configs import TrainingConfig
 from training.models.critics import TokenCritic, polyak_update
 from training.models.flow_policy import FlowPolicy
 from training.models.latent_steering import CascadedLatentSteering, SharedLatentSteering, ctf, rsample
@@ -46,14 +46,14 @@ class LatentSteeringMethod(PosttrainMethod):
         self.use_ctf = ctf
         self.n_pre = pc.warmup_updates if warmup else 0
         self.rho = 1.0 if shared_latent else pc.rho
-        self.latent_tokens = 1 if shared_latent else HORIZON
-        self.qa = TokenCritic(m.width, m.heads, m.critic_layers, HORIZON, 9)
+        self.latent_tokens = 1 if shared_latent else m.horizon
+        self.qa = TokenCritic(m.width, m.heads, m.critic_layers, m.horizon, 9)
         self.qa_target = frozen_copy(self.qa)  # Line 2: Qbar^A <- Q^A
         self.qw = TokenCritic(m.width, m.heads, m.critic_layers, self.latent_tokens, 9)
         if shared_latent:
             self.actor: torch.nn.Module = SharedLatentSteering(m.width, pc.log_std_min, pc.log_std_max)
         else:
-            self.actor = CascadedLatentSteering(m.width, m.heads, m.steer_layers, pc.log_std_min, pc.log_std_max)
+            self.actor = CascadedLatentSteering(m.width, m.heads, m.steer_layers, pc.log_std_min, pc.log_std_max, m.horizon)
         self.opt_qa, self.opt_qw, self.opt_pi = adam(self.qa.parameters(), pc.lr), adam(self.qw.parameters(), pc.lr), \
             adam(self.actor.parameters(), pc.lr)
 
