@@ -1,7 +1,8 @@
 """The expert planner: task sampling, front end (IK + hybrid A*), back end (IPOPT), output.
 
 ``ExpertPlanner(robot, cfg)`` builds its NLPs once; ``make_task`` and ``plan`` then serve
-any scene (``set_scene`` swaps the ESDF the callbacks read). Every solve is wrapped so a
+any scene (``set_scene`` keeps the scene's floor field and exact world; the ESDF is an
+argument of every solve, ``planner.backend.problem.GridSolver``). Every solve is wrapped so a
 failure inside IPOPT or the front end becomes a recorded status, never an exception that
 kills the caller.
 """
@@ -122,8 +123,6 @@ class ExpertPlanner:
             self._field = FloorField.from_floor_grid(scene.floor, FLOOR_BAND)
             self._world = scene.collision_world()
             self._checker = Checker(self.robot, self._world)
-        self.nlp.problem.bind(scene.esdf)
-        self.ik.problem.bind(scene.esdf)
 
     def _exact_free(self, q) -> bool:
         """Exact (python-fcl hulls) freedom from the scene and from self-collision."""

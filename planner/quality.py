@@ -126,15 +126,8 @@ class Checker:
     """Exact-geometry checks for one scene (fcl world + robot hulls), reused across trajectories."""
 
     def __init__(self, robot: RobotModel, world) -> None:
-        from planner.world.collision import RobotCollisionModel
-
         self.robot, self.world = robot, world
-        # one set of fcl hulls per robot object (built in ~2 s), kept on the robot itself: a
-        # cache keyed by id() could hand a new robot the hulls of a freed one
-        rcm = robot.__dict__.get("_collision_model")
-        if rcm is None:
-            rcm = robot.__dict__["_collision_model"] = RobotCollisionModel(robot)
-        self.rcm = rcm
+        self.rcm = robot.collision_model  # one set of fcl hulls per robot object
 
 
 def robot_hulls(checker_or_robot) -> dict:

@@ -371,7 +371,6 @@ class TrajectoryNLP:
         if soft is not None and mode != "relaxed":
             raise ValueError("softened constraints are for relaxed solves only")
         sf = soft or Softening()
-        self.problem.bind(esdf)
         p = self.param_vector(q0, goal_pts, duration_s, guess, weight_scale * sf.obstacle_scale, weight_scale * sf.smooth_scale,
                               sf.joint_penalty if sf.joint_slack_rad > 0 else 0.0, sf.curvature_scale)  # fmt: skip
         x0 = self.guess_to_x(guess)
@@ -391,7 +390,7 @@ class TrajectoryNLP:
             ubg = ubg.copy()
             ubg[self._curv_rows] = np.inf
         t0 = time.perf_counter()
-        sol = solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        sol = solver(esdf, x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         elapsed = time.perf_counter() - t0
         st = solver.stats()
         x = np.asarray(sol["x"]).ravel()

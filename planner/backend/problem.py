@@ -16,12 +16,19 @@ lam_g) -> upper triangle of the Lagrangian's Hessian`` (named ``nlp_hess_l``), g
 the same library, that replaces IPOPT's Hessian (L-BFGS or CasADi's exact one).
 
 Both read the same grid with the same formula as ``ESDF.query`` (they agree to 1e-14).
+
+The grid is an argument of every solve: ``solver(opts)`` returns a ``GridSolver`` that is
+called as ``solve(esdf, x0=..., p=...)``. The compiled externals keep the grid pointer in C
+statics of their library, and one library file is one instance per process, shared by every
+problem built from the same code (two planners with one configuration); pointing it at the
+call's grid right before IPOPT runs, in the same call, makes each result depend on its own
+arguments only, whatever was solved before (``tests/planner/test_expert.py`` plans two scenes
+alternately).
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import tempfile
 from pathlib import Path
 from typing import Callable
@@ -49,7 +56,7 @@ class ESDFProblem:
             raise PlannerUserError(f"planner.backend must be one of {BACKENDS}, got {backend!r}")
         self.tag, self.base_opts = tag, dict(base_opts)
         self._solvers: dict[tuple, ca.Function] = {}
-        self._esdf = None  # keeps the bound grid alive while the C code points at it
+        self._esdf = None  # keeps the last call's grid alive while the C code points at it
         self.lib_path: Path | None = None
         if backend in ("auto", "native"):
             try:
@@ -78,38 +85,62 @@ class ESDFProblem:
         # with a custom Hessian the prototype must not build CasADi's own (L-BFGS in base_opts)
         proto = ca.nlpsol(self.tag, "ipopt", self.problem, {**self.base_opts, "ipopt.print_level": 0, "print_time": False})
         with tempfile.TemporaryDirectory() as tmp:
-            cwd = os.getcwd()
-            os.chdir(tmp)  # generate_dependencies writes into the working directory
-            try:
-                proto.generate_dependencies(f"{self.tag}.c")
-                srcs = [Path(tmp, f"{self.tag}.c").read_text()]
-                if hess is not None:  # generate_dependencies leaves a custom hess_lag out
-                    cg = ca.CodeGenerator(f"{self.tag}_hess.c")
-                    cg.add(hess)
-                    cg.generate()
-                    srcs.append(Path(tmp, f"{self.tag}_hess.c").read_text())
-            finally:
-                os.chdir(cwd)
+            srcs = [dependency_source(proto, f"{self.tag}.c", tmp)]
+            if hess is not None:  # generate_dependencies leaves a custom hess_lag out
+                cg = ca.CodeGenerator(f"{self.tag}_hess.c")
+                cg.add(hess)
+                cg.generate(f"{tmp}/")
+                srcs.append(Path(tmp, f"{self.tag}_hess.c").read_text())
         self.lib_path = native.compile_library([*srcs, *ext_c], self.tag)
         if hess is not None:
             self.base_opts["ipopt.hessian_approximation"] = "exact"  # reads nlp_hess_l from the library
         self._lib = native.load(self.lib_path)
 
-    def solver(self, opts: dict) -> ca.Function:
-        """The IPOPT instance for these options (cached: instances are reused across solves)."""
+    def solver(self, opts: dict) -> "GridSolver":
+        """The IPOPT instance for these options (cached: instances are reused across solves),
+        called as ``solve(esdf, x0=..., p=..., ...)``."""
         full = {**self.base_opts, **opts}
         key = tuple(sorted((k, repr(v)) for k, v in full.items()))
         if key not in self._solvers:
             src = str(self.lib_path) if self.backend == "native" else self.problem
-            self._solvers[key] = ca.nlpsol(self.tag, "ipopt", src, full)
+            self._solvers[key] = GridSolver(self, ca.nlpsol(self.tag, "ipopt", src, full))
         return self._solvers[key]
 
-    def bind(self, esdf) -> None:
-        """Make every later evaluation read ``esdf``."""
+    def _read(self, esdf) -> None:
+        """Point the ESDF functions at ``esdf`` for the evaluation that follows at once."""
         if esdf is None:
-            raise RuntimeError("no ESDF set on the planner (call set_scene first)")
+            raise ValueError(f"{self.tag}: a solve needs the scene's ESDF")
         self._esdf = esdf
         if self.backend == "native":
             native.set_grid(self._lib, esdf)
         else:
             self.holder.esdf = esdf
+
+
+def dependency_source(solver: ca.Function, name: str, folder: str) -> str:
+    """The C code of ``solver.generate_dependencies(name)``, written into ``folder``.
+
+    ``generate_dependencies`` writes into the process's working directory (CasADi 3.6-3.8
+    take no folder), which library code must not change; this is its body (the oracle, then
+    every function the solver evaluates, none jit-compiled here) with the folder given as
+    ``CodeGenerator.generate``'s prefix: byte-identical code, so cached libraries stay valid."""
+    gen = ca.CodeGenerator(name)
+    gen.add(solver.oracle())
+    for fn in solver.get_function():
+        gen.add(solver.get_function(fn))
+    gen.generate(f"{folder}/")
+    return Path(folder, name).read_text()
+
+
+class GridSolver:
+    """An IPOPT instance whose every call names the grid it reads: ``solve(esdf, **args)``."""
+
+    def __init__(self, problem: ESDFProblem, fn: ca.Function) -> None:
+        self._problem, self._fn = problem, fn
+
+    def __call__(self, esdf, **args):
+        self._problem._read(esdf)
+        return self._fn(**args)
+
+    def stats(self) -> dict:
+        return self._fn.stats()

@@ -110,7 +110,6 @@ class WholeBodyIK:
     def solve(self, esdf, free_pose, target_goal_points, target_T, rng, start_xy=None, arm_seed=None, exact=None) -> IKResult:
         """``free_pose(x, y, theta) -> bool[...]``: whether the base footprint is free there;
         ``exact(q) -> bool``: exact collision-freedom (python-fcl), when given."""
-        self.problem.bind(esdf)
         seeds = self.seeds(free_pose, target_T, start_xy, rng, self.cfg.ik_seeds)
         if len(seeds) == 0:
             return IKResult(None, "no_seed", math.inf, -math.inf, 0)
@@ -120,7 +119,7 @@ class WholeBodyIK:
         for k, b in enumerate(seeds):
             q0 = np.concatenate([b, arm0])
             p = np.concatenate([gp.T.reshape(-1, order="F"), q0])
-            sol = self.solver(x0=q0, p=p, lbx=self.lbx, ubx=self.ubx)
+            sol = self.solver(esdf, x0=q0, p=p, lbx=self.lbx, ubx=self.ubx)
             q = np.asarray(sol["x"]).ravel()
             err = float(C.goal_distance(K.goal_points(self.robot, q), gp))
             clear = robot_clearance(self.robot, esdf, q)

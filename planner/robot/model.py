@@ -145,6 +145,15 @@ class RobotModel:
         return float(self.spec["goal_points"]["radius_m"])
 
     @cached_property
+    def collision_model(self):
+        """The exact hulls of every body (python-fcl, ``planner.world.collision.RobotCollisionModel``),
+        built once per robot object (~2 s) and kept on it by design: every labeller ``Checker``
+        of this robot shares them (a cache keyed by ``id()`` could hand a new robot a freed one's)."""
+        from planner.world.collision import RobotCollisionModel
+
+        return RobotCollisionModel(self)
+
+    @cached_property
     def pinocchio_model(self):
         """The pinocchio reference model (nq = 10: x, y, cos, sin, q1..q6)."""
         return _build_pinocchio(self.spec, self.urdf_path, self.gripper_opening)[0]

@@ -88,3 +88,30 @@ def test_a_timeout_inside_a_solve_is_a_status(robot, proc_scene, solved):
     task, _ = solved[0]
     plan = p.plan(proc_scene, task)
     assert plan.status == "Maximum_CpuTime_Exceeded" and not plan.success
+
+
+def _first_task(planner, scene, seeds=range(8)):
+    for seed in seeds:
+        task = planner.make_task(scene, np.random.default_rng(seed), f"{scene.id}-{seed}", seed)
+        if task is not None:
+            return task
+    pytest.skip(f"no task in {scene.id}")
+
+
+@pytest.mark.slow
+def test_two_scenes_planned_alternately_give_the_plans_of_each_alone(planner, proc_scene, robot):
+    """No hidden state: the grid is an argument of each solve, so two planners (one compiled
+    library, shared by both) serving two scenes in turn give the plans each gives alone."""
+    from datagen.scenes import generate
+
+    other = generate(5)
+    p2 = ExpertPlanner(robot)
+    ta, tb = _first_task(planner, proc_scene), _first_task(p2, other)
+
+    def q(pl, scene, task):
+        return pl.plan(scene, task, "converged", np.random.default_rng(0)).q
+
+    qa, qb = q(planner, proc_scene, ta), q(p2, other, tb)
+    for pl, scene, task, want in ((p2, proc_scene, ta, qa), (planner, other, tb, qb), (planner, proc_scene, ta, qa),
+                                  (p2, other, tb, qb)):
+        np.testing.assert_array_equal(q(pl, scene, task), want)

@@ -84,13 +84,12 @@ def test_native_and_interpreted_trajectory_nlps_agree(robot, proc_scene):
     goal = np.asarray(robot.goal_points_local) + guess[-1, :3] + [0.3, 0.0, 0.6]
     out = {}
     for name, nlp in (("nat", nat), ("py", py)):
-        nlp.problem.bind(proc_scene.esdf)
         p = nlp.param_vector(guess[0], goal, 8.0, guess)
         x0 = nlp.guess_to_x(guess)
         res = []
         for it in (0, 3):
             s = nlp._solver(it, 1e-8, 1e3, 100, 60.0, 1e-12)
-            sol = s(x0=x0, p=p, lbx=nlp.lbx, ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg)
+            sol = s(proc_scene.esdf, x0=x0, p=p, lbx=nlp.lbx, ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg)
             res.append((float(sol["f"]), np.asarray(sol["x"]).ravel()))
         out[name] = res
     (f0n, _), (_, x3n) = out["nat"]
