@@ -33,7 +33,7 @@ import numpy as np
 
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
-from planner.tasks import rotation_to_quat_wxyz
+from rlmm_core.geometry import quat_wxyz_from_matrix, to_robot_frame, yaw_matrix
 
 N_ROBOT, N_TARGET, N_SCENE = 512, 256, 2048
 N_ROBOT_BASE = 128  # of the 512 robot points, on the base box
@@ -157,19 +157,7 @@ class ObservationBuilder:
             f"{prefix}obs_types": types,
             f"{prefix}obs_state": q[3:].astype(np.float32),
             f"{prefix}obs_goal_pos": to_robot_frame(target_T[None, :3, 3], q)[0].astype(np.float32),
-            f"{prefix}obs_goal_quat_wxyz": rotation_to_quat_wxyz(R.T @ target_T[:3, :3]).astype(np.float32),
+            f"{prefix}obs_goal_quat_wxyz": quat_wxyz_from_matrix(R.T @ target_T[:3, :3]).astype(np.float32),
             f"{prefix}obs_goal_points": to_robot_frame(np.asarray(target_goal_points), q).astype(np.float32),
             f"{prefix}obs_base_pose": q[:3].copy(),
         }
-
-
-def yaw_matrix(theta: float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def to_robot_frame(p_world: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """World points [P, 3] -> the base frame at ``q`` (origin (x, y, 0), yaw theta)."""
-    q = np.asarray(q, dtype=np.float64)
-    d = np.asarray(p_world, dtype=np.float64) - np.array([q[0], q[1], 0.0])
-    return d @ yaw_matrix(q[2])  # = (R^T d^T)^T

@@ -26,6 +26,7 @@ from planner.quality import Checker, self_collision
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
 from planner.tasks import Rejections, Task, TaskConfig, approach_pitch_range, robot_clearance, sample_target_pose, travel_arm
+from rlmm_core.geometry import arc_controls, arc_poses, yaw_matrix
 
 FLOOR_BAND = "body"  # base paths avoid everything up to the tucked arm's height (not under tables)
 
@@ -54,13 +55,13 @@ class Plan:
 def dense_trajectory(q: np.ndarray, per_segment: int = 10) -> np.ndarray:
     """Evaluate the trajectory between knots: base along the unicycle arcs the NLP
     optimizes, arm joints linearly -> ``[(K-1) * per_segment + 1, 9]``."""
-    u = TrajectoryNLP.base_controls(q[:, :3])
+    u = arc_controls(q[:, :3])
     out = [q[:1]]
     t = np.linspace(0, 1, per_segment + 1)[1:]
     for i in range(len(q) - 1):
         s, dth = u[i]
         seg = np.empty((per_segment, 9))
-        seg[:, :3] = TrajectoryNLP.arc_poses(q[i, :3], s * t, dth * t)
+        seg[:, :3] = arc_poses(q[i, :3], s * t, dth * t)
         seg[:, 3:] = q[i, 3:] + t[:, None] * (q[i + 1, 3:] - q[i, 3:])
         seg[-1] = q[i + 1]  # knots exactly
         out.append(seg)
@@ -173,7 +174,7 @@ class ExpertPlanner:
                 rej.add("no_base_pose_near_target" if in_reach else "target_out_of_reach")
                 continue
             b = stands[rng.integers(len(stands))]
-            mount = b[:2] + np.array([[math.cos(b[2]), -math.sin(b[2])], [math.sin(b[2]), math.cos(b[2])]]) @ np.asarray(self.robot.spec["mount"]["xyz_m"][:2])
+            mount = b[:2] + yaw_matrix(b[2])[:2, :2] @ np.asarray(self.robot.spec["mount"]["xyz_m"][:2])
             yaw = math.atan2(p[1] - mount[1], p[0] - mount[0]) + rng.normal(0.0, 0.3)
             T = sample_target_pose(region, rng, cfg, approach_yaw=yaw, position=p)
             if T[2, 0] > cfg.approach_max_up:

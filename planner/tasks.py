@@ -21,6 +21,7 @@ from planner.errors import PlannerUserError
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
 from rlmm_core.config import StrictConfig
+from rlmm_core.geometry import quat_wxyz_from_matrix
 
 #: Travel poses the start arm is drawn around (q1..q6): folded-forward and raised.
 TRAVEL_POSES = np.array(
@@ -77,7 +78,7 @@ class Task:
 
     @property
     def target_quat_wxyz(self) -> np.ndarray:
-        return rotation_to_quat_wxyz(self.target_T[:3, :3])
+        return quat_wxyz_from_matrix(self.target_T[:3, :3])
 
 
 @dataclass
@@ -89,27 +90,6 @@ class Rejections:
 
     def as_dict(self) -> dict[str, int]:
         return dict(sorted(self.counts.items()))
-
-
-def rotation_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> unit quaternion (w, x, y, z) with w >= 0."""
-    R = np.asarray(R, float)
-    t = np.trace(R)
-    if t > 0:
-        s = math.sqrt(t + 1.0) * 2
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
 
 
 def _look_rotation(approach: np.ndarray, roll: float) -> np.ndarray:

@@ -40,6 +40,7 @@ from mcap.writer import CompressionType, Writer
 
 from datagen.dataset.layout import FORMAT_VERSION, SCHEMA_DIR, atomic_path
 from datagen.dataset.schema import column_to_numpy, row_schema
+from rlmm_core.geometry import quat_wxyz_from_matrix
 
 FOXGLOVE_SCHEMAS = ("foxglove.PointCloud", "foxglove.SceneUpdate", "foxglove.FrameTransforms")
 #: Schemas a reader may meet in shards of this format major version (1.x wrote /tf as FrameTransform).
@@ -208,24 +209,8 @@ def spheres_message(centers: np.ndarray, radii: np.ndarray, t: int) -> bytes:
 
 def quat_xyzw(R: np.ndarray) -> np.ndarray:
     """Rotation matrices [..., 3, 3] -> unit quaternions [..., 4] as x, y, z, w with w >= 0
-    (Foxglove's field order; one sign so consecutive waypoints do not flip). Shepperd's
-    method: each matrix uses the branch of its largest of w, x, y, z (stable at 180 deg)."""
-    R = np.asarray(R, np.float64)
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    a, b = R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0]
-    c = R[..., 1, 0] - R[..., 0, 1]
-    d, e = R[..., 1, 0] + R[..., 0, 1], R[..., 0, 2] + R[..., 2, 0]
-    f = R[..., 2, 1] + R[..., 1, 2]
-    cands = np.stack([
-        np.stack([a, b, c, 1 + m00 + m11 + m22], -1),   # w largest
-        np.stack([1 + m00 - m11 - m22, d, e, a], -1),   # x largest
-        np.stack([d, 1 - m00 + m11 - m22, f, b], -1),   # y largest
-        np.stack([e, f, 1 - m00 - m11 + m22, c], -1),   # z largest
-    ], -2)
-    k = np.argmax(np.stack([m00 + m11 + m22, m00, m11, m22], -1), axis=-1)
-    q = np.take_along_axis(cands, k[..., None, None], axis=-2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 3:] < 0, -q, q)
+    (Foxglove's field order; one sign so consecutive waypoints do not flip)."""
+    return np.roll(quat_wxyz_from_matrix(R), -1, axis=-1)
 
 
 def chain_transforms(T_world: np.ndarray) -> np.ndarray:

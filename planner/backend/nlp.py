@@ -45,6 +45,7 @@ from planner import costs as C
 from planner.config import PlannerConfig
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
+from rlmm_core.geometry import arc_controls, arc_poses
 
 from .gauss_newton import blocks_source, gauss_newton_hessian
 from .problem import ESDFProblem
@@ -277,32 +278,9 @@ class TrajectoryNLP:
             "ipopt.max_wall_time": float(max_cpu_time),
         })  # fmt: skip
 
-    @staticmethod
-    def base_controls(knots: np.ndarray) -> np.ndarray:
-        """Per-segment (signed arc length, heading change) reproducing base knots ``[K, 3]``
-        as unicycle arcs (exact where the knots lie on arcs; a least-distortion fit otherwise)."""
-        d = np.diff(knots[:, :2], axis=0)
-        dth = np.diff(knots[:, 2])
-        chord = np.linalg.norm(d, axis=1)
-        heading = knots[:-1, 2] + dth / 2
-        forward = d[:, 0] * np.cos(heading) + d[:, 1] * np.sin(heading)
-        half = dth / 2
-        sinc = np.where(np.abs(half) < 1e-6, 1 - half**2 / 6, np.sin(half) / np.where(half == 0, 1, half))
-        s = np.sign(forward) * chord / np.maximum(sinc, 1e-3)
-        return np.stack([s, dth], axis=1)  # [K-1, 2]
-
-    @staticmethod
-    def arc_poses(base0: np.ndarray, s: np.ndarray, dth: np.ndarray) -> np.ndarray:
-        """Poses ``[..., 3]`` reached from ``base0`` ``[..., 3]`` along unicycle arcs of signed
-        length ``s`` and heading change ``dth`` (``[...]``): the inverse of ``base_controls``."""
-        half = np.asarray(dth, dtype=float) / 2
-        sinc = np.where(np.abs(half) < 1e-6, 1 - half**2 / 6, np.sin(half) / np.where(half == 0, 1, half))
-        chord = s * sinc
-        out = np.empty(np.broadcast(base0[..., 0], half).shape + (3,))
-        out[..., 0] = base0[..., 0] + chord * np.cos(base0[..., 2] + half)
-        out[..., 1] = base0[..., 1] + chord * np.sin(base0[..., 2] + half)
-        out[..., 2] = base0[..., 2] + dth
-        return out
+    # the unicycle arcs between base knots (rlmm_core.geometry), under the planner's names
+    base_controls = staticmethod(arc_controls)
+    arc_poses = staticmethod(arc_poses)
 
     @staticmethod
     def drive_directions(knots: np.ndarray, min_arc_m: float = 1e-3) -> np.ndarray:

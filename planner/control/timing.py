@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.backend.nlp import TrajectoryNLP
 from planner.control.limits import ControlLimits
+from rlmm_core.geometry import arc_controls, arc_poses
 
 MIN_SEGMENT_S = 1e-3  # a segment that does not move still takes a millisecond
 #: The reference uses this share of each speed and acceleration limit: a reference at a limit
@@ -73,7 +73,7 @@ class TimedChunk:
         rates = np.where(moving[:, None], delta / dsig[:, None] * (self.sd[i] + a * tau)[:, None], 0.0)
         q0 = self.q[i]
         out = np.empty((len(times), 9))
-        out[:, :3] = TrajectoryNLP.arc_poses(q0[:, :3], self.s[i] * u, self.dth[i] * u)
+        out[:, :3] = arc_poses(q0[:, :3], self.s[i] * u, self.dth[i] * u)
         out[:, 3:] = q0[:, 3:] + u[:, None] * (self.q[i + 1, 3:] - q0[:, 3:])
         rest = (times < 0) | (times >= self.t[-1])
         rates[rest] = 0.0
@@ -94,7 +94,7 @@ def time_parameterize(chunk: np.ndarray, limits: ControlLimits, speed_share: flo
         from planner.expert import dense_trajectory
 
         q = dense_trajectory(q, per_segment=2)
-    u = TrajectoryNLP.base_controls(q[:, :3])
+    u = arc_controls(q[:, :3])
     delta = np.concatenate([u, np.diff(q[:, 3:], axis=0)], axis=1)  # [H-1, 8] signed
     vmax, amax = speed_share * limits.rate_max, accel_share * limits.accel_max
     # path parameter sigma: seconds at full speed; d = d(coordinates)/d(sigma), |d_j| <= vmax_j

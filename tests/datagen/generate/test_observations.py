@@ -9,7 +9,7 @@ import pytest
 
 from datagen.observations import N_ROBOT, N_SCENE, N_TARGET, ObservationBuilder, to_robot_frame
 from planner.robot import kinematics as K
-from planner.tasks import rotation_to_quat_wxyz
+from rlmm_core.geometry import quat_wxyz_from_matrix as rotation_to_quat_wxyz
 
 
 class _PointScene:
