@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from rlmm_core.geometry import base_transform, matrix_from_quat_wxyz
 from training.checkpoint import config_of, flow_policy_from, load_checkpoint
 from training.errors import TrainingError
 from training.posttrain import method_label
@@ -98,27 +99,25 @@ def method_policy(method, name: str, t: int | None = None) -> Policy:
     return Policy(name, method_label(name), act)
 
 
+def pose_matrix(pos: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    """[4, 4] from a position [3] and a wxyz quaternion [4]."""
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = matrix_from_quat_wxyz(quat_wxyz), np.asarray(pos, np.float64)
+    return T
+
+
 def target_pose_world(start_q: np.ndarray, obs_goal: np.ndarray) -> np.ndarray:
-    """World target tool pose [4, 4] from the observation's goal (robot frame at start_q):
-    T_world = T_base(x, y, theta) @ T_goal(pos, quat_wxyz)."""
-    x, y, th = start_q[:3]
-    c, s = math.cos(th), math.sin(th)
-    base = np.array([[c, -s, 0, x], [s, c, 0, y], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=np.float64)
-    w, qx, qy, qz = np.asarray(obs_goal[3:7], dtype=np.float64) / np.linalg.norm(obs_goal[3:7])
-    R = np.array([[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
-                  [2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)],
-                  [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)]])
-    goal = np.eye(4)
-    goal[:3, :3], goal[:3, 3] = R, obs_goal[:3]
-    return base @ goal
+    """World target tool pose [4, 4] from an observation's goal (robot frame at start_q), for
+    batches without the stored target: T_world = T_base(x, y, theta) @ T_goal(pos, quat_wxyz)."""
+    obs_goal = np.asarray(obs_goal, np.float64)
+    return base_transform(np.asarray(start_q, np.float64)) @ pose_matrix(obs_goal[:3], obs_goal[3:7])
 
 
 def executed_rollout_fn(runner) -> RolloutFn:
     """Rollouts through ``training.rollout.RolloutRunner`` (the real protocol)."""
 
     def fn(row: dict[str, Any], q_world: np.ndarray, replan) -> Any:
-        start = np.asarray(row["start_q"], dtype=np.float64)
-        target_T = target_pose_world(start, np.asarray(row["obs_goal"]))
+        target_T = pose_matrix(row["target_pos"], row["target_quat_wxyz"])  # the world target as stored
         res = runner.run(str(row["scene_id"]), q_world, target_T, np.asarray(row["target_goal_points"], np.float64), replan)
         res.episode_id = str(row.get("episode_id", ""))
         return res

@@ -33,7 +33,7 @@ class LoaderError(DatagenError):
 BATCH_COLUMNS = (
     "obs_points", "obs_types", "obs_state", "obs_goal_pos", "obs_goal_quat_wxyz", "obs_goal_points",
     "next_obs_points", "next_obs_types", "next_obs_state", "next_obs_goal_pos", "next_obs_goal_quat_wxyz",
-    "next_obs_goal_points", "action", "reward", "done", "start_q", "target_goal_points",
+    "next_obs_goal_points", "action", "reward", "done", "start_q", "target_goal_points", "target_pos", "target_quat_wxyz",
 )
 #: Id columns every batch carries (lists of str, not tensors), whatever ``columns`` is.
 ID_COLUMNS = ("episode_id", "scene_id")
@@ -67,7 +67,9 @@ def make_batch(cols: dict[str, np.ndarray]) -> dict[str, torch.Tensor | list[str
         a = t(cols["action"], np.float32)
         out["action"] = a
         out["action_local"] = action_to_local(a.double()).float()  # float64 math: exact row 0
-    for k, dt in (("reward", np.float32), ("done", np.float32), ("start_q", np.float32), ("target_goal_points", np.float32)):
+    # the world target as stored (float64: the evaluation scores the same pose the labels did)
+    for k, dt in (("reward", np.float32), ("done", np.float32), ("start_q", np.float32), ("target_goal_points", np.float32),
+                  ("target_pos", np.float64), ("target_quat_wxyz", np.float64)):
         if k in cols:
             out[k] = t(cols[k], dt)
     return out

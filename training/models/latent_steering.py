@@ -33,7 +33,7 @@ class CascadedLatentSteering(nn.Module):
     """Base-then-arm Transformer steering network over an [H, d_w] latent."""
 
     def __init__(self, width: int, heads: int, layers: int, log_std_min: float, log_std_max: float,
-                 horizon: int):
+                 horizon: int = 50):  # H: the methods pass the policy's (ModelConfig.horizon)
         super().__init__()
         self.horizon = horizon
         self.log_std_min, self.log_std_max = log_std_min, log_std_max

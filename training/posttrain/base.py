@@ -11,6 +11,7 @@ import torch
 import torch.nn as nn
 
 from training.configs import ACTION_DIM, TrainingConfig
+from training.models.critics import TokenCritic
 from training.models.flow_policy import FlowPolicy
 from training.models.point_transformer import ObsFeatures
 
@@ -95,12 +96,49 @@ def frozen_copy(module: nn.Module) -> nn.Module:
 
 
 class FlowFinetuneMethod(PosttrainMethod):
-    """Shared part of the action-space baselines: the flow decoder (not the shared encoder) is
-    fine-tuned with an advantage-weighted flow-matching loss, mean_b(w_b * ||v - (a_1 - a_0)||^2)."""
+    """The skeleton of the action-space baselines (AWR, IQL): a chunk critic Q(s, a) over the
+    H x d_w action, a state critic V(s), a Polyak copy of one of them (``TARGET``), Adam on
+    each, and the flow decoder (not the shared encoder) fine-tuned with an advantage-weighted
+    flow-matching loss, mean_b(w_b * ||v - (a_1 - a_0)||^2). A method gives
+    ``critic_update(f, f_next, a, r, d) -> (loss_v, loss_q, weights)``."""
+
+    CRITICS = ("q", "v")  # construction order: the initial weights follow it
+    TARGET = "q"  # the critic with a Polyak-averaged copy, ``<name>_target``
 
     def __init__(self, cfg: TrainingConfig, flow: FlowPolicy, generator_seed: int = 0):
         super().__init__(cfg, flow, generator_seed)
-        self.opt_flow = adam(flow.parameters(), cfg.posttrain.policy_lr)  # encoder excluded: frozen
+        m, pc = cfg.model, cfg.posttrain
+        self.opt_flow = adam(flow.parameters(), pc.policy_lr)  # encoder excluded: frozen
+        tokens = {"q": m.horizon, "v": 0}  # Q reads the chunk, V the state alone
+        for name in self.CRITICS:
+            setattr(self, name, TokenCritic(m.width, m.heads, m.critic_layers, tokens[name], ACTION_DIM))
+            if name == self.TARGET:
+                setattr(self, f"{name}_target", frozen_copy(getattr(self, name)))
+        self.opt_q, self.opt_v = adam(self.q.parameters(), pc.lr), adam(self.v.parameters(), pc.lr)
+
+    def modules(self) -> dict[str, nn.Module]:
+        return {"flow": self.flow, "q": self.q, "v": self.v, f"{self.TARGET}_target": getattr(self, f"{self.TARGET}_target")}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"flow": self.opt_flow, "q": self.opt_q, "v": self.opt_v}
+
+    def critic_update(self, f: ObsFeatures, f_next: ObsFeatures, a: torch.Tensor, r: torch.Tensor,
+                      d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
+        """One step of the critics on (s, a, r, s', d); returns (loss_v, loss_q, policy weights [B])."""
+        raise NotImplementedError
+
+    def update(self, batch: dict[str, torch.Tensor], t: int) -> dict[str, float]:
+        pc = self.cfg.posttrain
+        f, f_next = self.encode(batch), self.encode(batch, "next_")
+        a = self.flow.normalize(batch["action_local"].float())
+        loss_v, loss_q, weights = self.critic_update(f, f_next, a, batch["reward"].float(), batch["done"].float())
+        loss_pi = self.weighted_flow_loss(f, batch, weights)
+        step(self.opt_flow, loss_pi, pc.grad_clip)
+        return {"loss_v": loss_v.item(), "loss_q": loss_q.item(), "loss_pi": loss_pi.item(),
+                "weight_mean": weights.mean().item()}
+
+    def q_action(self, feat: ObsFeatures, a: torch.Tensor) -> torch.Tensor:
+        return self.q(feat, a)
 
     def weighted_flow_loss(self, feat: ObsFeatures, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:
         pc = self.cfg.pretrain
