@@ -144,3 +144,8 @@ class GridSolver:
 
     def stats(self) -> dict:
         return self._fn.stats()
+
+    def get_function(self, name: str) -> ca.Function:
+        """One of the solver's own functions (``nlp_grad_f``, ``nlp_hess_l``, ...), for checks:
+        they read the grid of this problem's last solve."""
+        return self._fn.get_function(name)
