@@ -8,6 +8,8 @@ from planner.expert import ExpertPlanner
 from planner.quality import POS_TOL_M, ROT_TOL_RAD, Checker, label
 from planner.tasks import Rejections, Task
 
+pytestmark = pytest.mark.slow  # builds the expert planner's NLPs and plans with IPOPT
+
 
 def test_tasks_are_feasible_and_start_collision_free(planner, proc_scene, solved, robot):
     assert solved, "no task could be sampled in the test scene"

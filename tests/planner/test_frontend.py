@@ -203,6 +203,7 @@ def test_drive_directions_fix_each_segment_but_the_cusps():
     assert d.tolist() == [1, 1, 1, 1, 0, 0, -1, -1, -1]
 
 
+@pytest.mark.slow
 def test_converged_plans_keep_the_guess_drive_direction(planner, solved):
     for task, plan in solved:
         if plan.guess is None:

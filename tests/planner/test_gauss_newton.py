@@ -41,6 +41,7 @@ def _full(H):
     return H + np.triu(H, 1).T
 
 
+@pytest.mark.slow
 def test_cost_hessian_matches_finite_differences_at_a_solution(converged):
     """At a converged plan the residuals the model drops are small: the model must match the
     exact cost Hessian closely (a wrong scale or block placement shows up as O(1) error)."""
@@ -60,6 +61,7 @@ def test_cost_hessian_matches_finite_differences_at_a_solution(converged):
     assert far.any() and np.abs(H[far]).max() == 0.0
 
 
+@pytest.mark.slow
 def test_constraint_hessians_are_exact(converged):
     """``hess_lag`` is linear in the multipliers: with lam_f = 0 and one multiplier set it is
     that constraint's Hessian, which the model takes exactly."""

@@ -66,6 +66,7 @@ def test_c_esdf_hessian_matches_finite_differences(esdf_lib, proc_scene):
     assert worst < 1e-6
 
 
+@pytest.mark.slow
 def test_native_and_interpreted_trajectory_nlps_agree(robot, proc_scene):
     """Same objective at the guess and the same iterates: the generated C is the same problem
     (both with L-BFGS; the interpreted back end has no Gauss-Newton Hessian)."""
@@ -98,6 +99,7 @@ def test_native_and_interpreted_trajectory_nlps_agree(robot, proc_scene):
     assert np.abs(x3n - x3p).max() < 1e-6
 
 
+@pytest.mark.slow
 def test_libraries_are_cached_by_source(tmp_path, monkeypatch):
     monkeypatch.setenv("RLMM_CACHE_DIR", str(tmp_path))
     src = native.esdf_source({"esdf_c": 3})

@@ -9,6 +9,8 @@ import pytest
 
 from planner.backend import native
 
+pytestmark = pytest.mark.slow  # compiles libraries into a fresh cache
+
 
 @pytest.fixture
 def cache(tmp_path, monkeypatch):

@@ -41,6 +41,7 @@ def _relaxed(planner, proc_scene, wrist_past_limit, soft):
     return planner.nlp.solve(proc_scene.esdf, start, goal_pts, guess, 4.0, mode="relaxed", max_iter=60, soft=soft)
 
 
+@pytest.mark.slow
 def test_soft_joint_bounds_let_a_target_past_the_limit_pull_the_joint_there(planner, proc_scene, robot, wrist_past_limit):
     start, goal_pts, target_T, _ = wrist_past_limit
     sol = _relaxed(planner, proc_scene, wrist_past_limit, Softening(joint_slack_rad=0.5, joint_penalty=1.0, hold_base=True))
@@ -52,6 +53,7 @@ def test_soft_joint_bounds_let_a_target_past_the_limit_pull_the_joint_there(plan
     assert joint_component(robot, sol.q) < 0  # reward_joint_raw sees it
 
 
+@pytest.mark.slow
 def test_hard_bounds_keep_the_same_solve_within_the_limits(planner, proc_scene, robot, wrist_past_limit):
     start, goal_pts, target_T, _ = wrist_past_limit
     sol = _relaxed(planner, proc_scene, wrist_past_limit, Softening(hold_base=True))
@@ -61,6 +63,7 @@ def test_hard_bounds_keep_the_same_solve_within_the_limits(planner, proc_scene, 
     assert joint_component(robot, sol.q) == 0.0
 
 
+@pytest.mark.slow
 def test_softening_is_refused_outside_relaxed_mode(planner, proc_scene, wrist_past_limit):
     start, goal_pts, _, guess = wrist_past_limit
     with pytest.raises(ValueError, match="relaxed"):

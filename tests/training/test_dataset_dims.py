@@ -3,6 +3,7 @@ a dataset of 20-waypoint chunks pretrains and post-trains without editing anythi
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from tests.training.conftest import MINI_MODEL_TOML, write_tiny_dataset
@@ -10,6 +11,7 @@ from training.checkpoint import config_of, flow_policy_from, load_checkpoint
 from training.cli import main
 
 
+@pytest.mark.slow
 def test_a_dataset_with_another_horizon_trains(tmp_path, capsys):
     ds = tmp_path / "h20"
     man = write_tiny_dataset(ds, n_points=96, sizes={"il": 8, "rl": 8, "seen": 2, "unseen": 2}, horizon=20)

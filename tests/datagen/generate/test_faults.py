@@ -100,6 +100,7 @@ def test_a_worker_stuck_in_native_code_is_ended_and_its_candidate_recorded(tmp_p
     assert b'"hard_timeout": true' in meta[b"datagen_generate_unit"]
 
 
+@pytest.mark.slow
 def test_a_killed_pool_worker_costs_a_rerun_not_rows(reference, tmp_path, monkeypatch):
     """SIGKILL to a busy worker (the OOM killer, a user): the pool is rebuilt, the units that
     were in flight run again, and the rows are the reference's."""
@@ -202,6 +203,7 @@ def test_no_c_compiler_is_one_line_before_any_work(tmp_path, monkeypatch, capsys
     assert not (tmp_path / "ds").exists() and not default_work_dir(tmp_path / "ds").exists()
 
 
+@pytest.mark.slow
 def test_an_interpreted_fallback_inside_a_worker_stops_the_run(tmp_path):
     """A compiler that is there but fails (auto back end fell back): rows would differ from
     the compiled back end's, so the worker refuses with one line."""

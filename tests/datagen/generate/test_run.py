@@ -125,6 +125,7 @@ def _cli(cfg: Path, out: Path, **popen) -> subprocess.Popen:
                              "--no-progress"], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **popen)
 
 
+@pytest.mark.slow
 def test_kill_and_resume(reference, tmp_path):
     cfg, out = _pipeline(tmp_path, 2), tmp_path / "ds"
     units = Path(f"{out}.work") / "units"

@@ -1,4 +1,5 @@
-"""Fixtures of the generate tests: the robot with its spheres, analytic ESDFs."""
+"""Fixtures of the datagen tests (chunks, observations, rewards, generate): the robot with its
+spheres, analytic ESDFs."""
 
 from __future__ import annotations
 
