@@ -44,7 +44,7 @@ def load_rows(root: Path) -> pa.Table:
     tables = []
     for p in (p for ps in shards.values() for p in ps):
         names = set(open_parquet(p).schema_arrow.names)
-        t = read_table(p, [c for c in _COLUMNS if c in names] + (["joint_limit_violation"] if _OLD_JL in names else []))
+        t = read_table(p, [c for c in _COLUMNS if c in names] + ([_OLD_JL] if _OLD_JL in names else []))
         if _OLD_JL in names and "joint_limit_violation_rad" not in names:  # written before 1.3.0 (same values, rad)
             t = t.append_column("joint_limit_violation_rad", t.column(_OLD_JL))
         if "planner_relaxation" not in names:  # written before the column existed

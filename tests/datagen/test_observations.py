@@ -9,7 +9,7 @@ import pytest
 
 from datagen.observations import N_ROBOT, N_SCENE, N_TARGET, ObservationBuilder, to_robot_frame
 from planner.robot import kinematics as K
-from rlmm_core.geometry import quat_wxyz_from_matrix as rotation_to_quat_wxyz
+from rlmm_core.geometry import quat_wxyz_from_matrix
 
 
 class _PointScene:
@@ -87,7 +87,7 @@ def test_target_points_are_the_gripper_at_the_target(builder, robot_s, arm_home)
     assert np.median(d) < 0.01  # same surfaces, independent samples
     np.testing.assert_allclose(o["obs_goal_pos"], to_robot_frame(T[None, :3, 3], q)[0], atol=1e-6)
     Rb = np.array([[math.cos(-0.7), -math.sin(-0.7), 0], [math.sin(-0.7), math.cos(-0.7), 0], [0, 0, 1]])
-    np.testing.assert_allclose(o["obs_goal_quat_wxyz"], rotation_to_quat_wxyz(Rb.T @ T[:3, :3]), atol=1e-6)
+    np.testing.assert_allclose(o["obs_goal_quat_wxyz"], quat_wxyz_from_matrix(Rb.T @ T[:3, :3]), atol=1e-6)
     np.testing.assert_allclose(o["obs_goal_points"], to_robot_frame(K.goal_points(robot_s, goal_q), q), atol=1e-6)
 
 

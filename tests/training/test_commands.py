@@ -73,6 +73,7 @@ def test_bad_config_key_and_missing_checkpoint(tiny_ds, tmp_path, capsys):
     assert rc == 2 and "checkpoint not found" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_pretrain_then_posttrain_through_the_loader(tiny_ds, tmp_path, capsys):
     cfg = str(_config(tmp_path))
     assert main(["pretrain", str(tiny_ds), "--out", str(tmp_path), "--config", cfg, "--no-progress"]) == 0

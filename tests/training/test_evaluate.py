@@ -67,6 +67,7 @@ def test_target_pose_world_composes_base_and_goal():
     np.testing.assert_allclose(T[:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_evaluate_policy_aggregates_rates_and_means(flow_ckpt):
     policy = load_policy(flow_ckpt)
     batches = [make_batch(8, seed=1), make_batch(8, seed=2)]

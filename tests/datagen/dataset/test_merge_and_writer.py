@@ -136,6 +136,7 @@ def test_writer_rejects_bad_rows(tmp_path):
         write_dataset(tmp_path / "e", [good], config={"seed": 1})
 
 
+@pytest.mark.slow
 def test_stats_command(pair, capsys, tmp_path):
     base, _, _ = pair
     import json
@@ -148,6 +149,7 @@ def test_stats_command(pair, capsys, tmp_path):
     assert "[unseen]" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_stats_draws_value_coverage_per_split_and_warns_on_a_constant_component(tmp_path, capsys):
     """Per split, one coverage plot per raw component and the total (by quality and by
     defect); a component with sigma 0 over rl is a warning; per-defect shares are shown."""

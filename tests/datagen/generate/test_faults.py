@@ -53,6 +53,7 @@ def _with_timeout(tmp: Path, timeout_s: float, workers: int = 2, executor: str =
     return p
 
 
+@pytest.mark.slow
 def test_budget_overruns_are_run_again_and_give_the_same_rows(reference, tmp_path, monkeypatch):
     """Every plan takes 0.15 s against a 0.1 s budget (a loaded machine): each candidate is
     stopped at the next stage seam, run again with 0.2 s, and the rows are the reference's."""
@@ -81,6 +82,7 @@ def test_a_task_over_every_budget_is_recorded_as_timeout_without_a_traceback(tmp
 
 
 @pytest.mark.parametrize("executor", ["pool", pytest.param("ray", marks=pytest.mark.slow)])
+@pytest.mark.slow
 def test_a_worker_stuck_in_native_code_is_ended_and_its_candidate_recorded(tmp_path, monkeypatch, executor):
     """Candidate il/00001 never returns (no stage seam): the watchdog ends its worker, the
     unit runs again, the candidate hangs again and is then recorded as timeout; every other
@@ -134,6 +136,7 @@ def _cli(capsys, *argv) -> tuple[int, str]:
     return rc, capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_full_disk_mid_run_is_one_line_and_the_same_command_finishes(reference, tmp_path, monkeypatch, capsys):
     from datagen.dataset import layout
 
@@ -173,6 +176,7 @@ def test_a_read_only_output_is_one_line_and_nothing_is_made(tmp_path, monkeypatc
     assert list(ro.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_another_configurations_output_is_refused_with_one_line(reference, tmp_path, capsys):
     before = (reference / "manifest.json").read_bytes()
     rc, err = _cli(capsys, "--config", _pipeline(tmp_path, 1), "--out", reference, "--seed", 5)
@@ -180,6 +184,7 @@ def test_another_configurations_output_is_refused_with_one_line(reference, tmp_p
     assert (reference / "manifest.json").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_a_work_directory_of_other_code_is_refused_and_kept(tmp_path, capsys):
     import json
 

@@ -18,6 +18,8 @@ from datagen.scenes.store import SceneStore
 from datagen.scenes.variants import lidar_points, write_pcd
 from tests.datagen.scenes.test_real_maps import _furnished_room
 
+pytestmark = pytest.mark.slow  # generates a dataset with an imported scan (about 10 s of setup under load)
+
 SYNTH = """
 [generate]
 scenes = 1

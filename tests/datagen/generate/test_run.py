@@ -102,6 +102,7 @@ def test_every_row_is_a_terminal_one_chunk_episode_and_the_dataset_validates(ref
     assert [c.name for c in validate(reference, strict=True) if not c.ok] == ["strict: every reward component varies"]
 
 
+@pytest.mark.slow
 def test_two_workers_same_rows(reference, tmp_path):
     generate(load_pipeline(_pipeline(tmp_path, 2)), tmp_path / "ds", progress=False)
     _assert_same(reference, tmp_path / "ds")
@@ -157,6 +158,7 @@ def need_ray():
     return ray
 
 
+@pytest.mark.slow
 def test_ray_executor_same_rows(reference, tmp_path):
     need_ray()
     generate(load_pipeline(_pipeline(tmp_path, 2, "ray")), tmp_path / "ds", progress=False)
@@ -250,6 +252,7 @@ def test_pipeline_names_resolve_from_any_directory(tmp_path, monkeypatch):
         load_pipeline("nope")
 
 
+@pytest.mark.slow
 def test_one_time_setup_is_not_charged_to_the_first_task(tmp_path):
     """A fresh worker builds the robot's fcl hulls (~2 s) and each scene's world once; under
     a per-task timeout shorter than that, the first candidates used to time out, so the rows

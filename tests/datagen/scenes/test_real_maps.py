@@ -173,6 +173,7 @@ def test_pypcd4_and_our_reader_agree(shared_scenes_dir):
 
 # ----------------------------------------------------------------------------- the shared files
 @pytest.mark.real_scenes
+@pytest.mark.slow
 def test_shared_scan_and_house_give_five_reachable_regions(shared_scenes_dir):
     for name in ("pcl_room_scan1.pcd", "aws_small_house_collision.glb"):
         s = import_any(shared_scenes_dir / name)

@@ -33,6 +33,7 @@ def _check_both_queries(scene, robot_collision):
 
 
 @pytest.mark.real_scenes
+@pytest.mark.slow
 def test_house_meshes_import(shared_scenes_dir, robot_collision, tmp_path, monkeypatch):
     s = import_mesh(shared_scenes_dir / "aws_small_house_collision.glb")
     assert s.id == "mesh-aws_small_house_collision" and s.kind == "mesh"

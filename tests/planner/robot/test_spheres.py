@@ -35,6 +35,7 @@ def test_coverage_gap_detects_an_uncovered_point():
     assert coverage_gap(c, r, np.array([[0.15, 0, 0]])) == pytest.approx(0.05)
 
 
+@pytest.mark.slow
 def test_fit_body_covers_a_box_within_budget():
     import trimesh
 
