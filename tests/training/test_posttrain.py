@@ -107,6 +107,7 @@ def test_variants_differ_as_the_table_says(flow_ckpt):
         method_class("ppo")
 
 
+@pytest.mark.slow  # ~100 s of updates under load
 def test_posttrain_raises_steered_latent_value_above_prior(flow_ckpt, tmp_path):
     torch.manual_seed(0)
     src = SyntheticSource(n_batches=4, B=8, seed=100)
