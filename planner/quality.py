@@ -53,13 +53,14 @@ DEFECTS = ("goal", "collision", "self_collision", "clearance", "non_smooth", "cu
 class LabelParams:
     """Every number the label rule uses (the module constants above are its defaults). A
     dataset's manifest stores them (``labels.parameters``), so anyone can relabel its rows
-    with the same rule (``benchmarks/relabel_dataset.py``)."""
+    with the same rule (``benchmarks/relabel_dataset.py``). ``kappa_max_per_m`` has no
+    default: it is the robot file's (``for_robot``), never a copy."""
 
+    kappa_max_per_m: float  # the robot file's kappa_max
     pos_tol_m: float = POS_TOL_M
     rot_tol_rad: float = ROT_TOL_RAD
     clearance_defect_m: float = CLEARANCE_DEFECT_M
     slip_tol: float = SLIP_TOL
-    kappa_max_per_m: float = 2.0  # the robot file's kappa_max (label_params(robot) fills it)
     kappa_tol_per_m: float = KAPPA_TOL
     min_segment_m: float = MIN_SEGMENT_M
     joint_tol_rad: float = JOINT_TOL_RAD
@@ -108,7 +109,8 @@ class TrajectoryMetrics:
     in_collision: bool  # scene collision anywhere along the densely interpolated motion
     self_collision: bool
     min_clearance_m: float  # exact (fcl) minimum robot-scene distance along the motion; 0 in collision
-    joint_limit_violation: bool
+    joint_limit_violated: bool  # an arm joint beyond its limit by more than joint_tol_rad (the joint_limit defect)
+    joint_limit_violation_rad: float  # largest excursion beyond a limit (rad; 0 within limits, no tolerance)
     base_path_length_m: float
     arm_path_length_rad: float
     smoothness: float  # mean squared second difference of the sphere trajectories (m^2)
@@ -124,15 +126,8 @@ class Checker:
     """Exact-geometry checks for one scene (fcl world + robot hulls), reused across trajectories."""
 
     def __init__(self, robot: RobotModel, world) -> None:
-        from planner.world.collision import RobotCollisionModel
-
         self.robot, self.world = robot, world
-        # one set of fcl hulls per robot object (built in ~2 s), kept on the robot itself: a
-        # cache keyed by id() could hand a new robot the hulls of a freed one
-        rcm = robot.__dict__.get("_collision_model")
-        if rcm is None:
-            rcm = robot.__dict__["_collision_model"] = RobotCollisionModel(robot)
-        self.rcm = rcm
+        self.rcm = robot.collision_model  # one set of fcl hulls per robot object
 
 
 def robot_hulls(checker_or_robot) -> dict:
@@ -173,11 +168,11 @@ def kink_ratio(P: np.ndarray, dd2: np.ndarray | None = None, params: LabelParams
     """Largest ``|second difference| / step`` over the sphere paths ``P`` [H, S, 3] where
     the second difference is at least NON_SMOOTH_MIN_M (0 when none is): ``KINK_RATIO``.
     ``dd2``: ``sphere_second_differences(P)`` when the caller has it already."""
-    lp = params or LabelParams()
+    min_step, min_dd = (params.kink_min_step_m, params.non_smooth_min_m) if params else (KINK_MIN_STEP_M, NON_SMOOTH_MIN_M)
     dd = np.sqrt(C.sphere_second_differences(P) if dd2 is None else dd2)  # [H-2, S]
     step = np.linalg.norm(np.diff(P, axis=0), axis=-1)  # [H-1, S]
-    ratio = dd / np.maximum(np.maximum(step[1:], step[:-1]), lp.kink_min_step_m)
-    big = dd >= lp.non_smooth_min_m
+    ratio = dd / np.maximum(np.maximum(step[1:], step[:-1]), min_step)
+    big = dd >= min_dd
     return float(ratio[big].max()) if big.any() else 0.0
 
 
@@ -212,6 +207,12 @@ def self_collision(checker: Checker, q: np.ndarray) -> bool:
     return False
 
 
+def joint_limit_violation_rad(robot: RobotModel, q: np.ndarray) -> float:
+    """Largest arm-joint excursion beyond its limit along ``q`` [T, 9] (rad; 0 within limits),
+    from the one definition V(q) of eq. joint_penalty (V is the squared excursion)."""
+    return float(np.sqrt(np.max(C.joint_violation(q[:, 3:], robot.arm_lower, robot.arm_upper))))
+
+
 def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goal_points: np.ndarray, target_T: np.ndarray,
                         checker: Checker | None = None, params: LabelParams | None = None) -> TrajectoryMetrics:  # fmt: skip
     """Metrics and success of a trajectory ``[H, 9]`` (world frame) for a target pose.
@@ -226,6 +227,7 @@ def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goa
     motion = world.check_motion(checker.rcm, q, max_step=lp.dense_step_m, compute_distance=True)
     selfc = self_collision(checker, q)
     jl = bool(np.any(q[:, 3:] < robot.arm_lower - lp.joint_tol_rad) or np.any(q[:, 3:] > robot.arm_upper + lp.joint_tol_rad))
+    jl_rad = joint_limit_violation_rad(robot, q)
     lb, la = path_lengths(q)
     sm_mean, kink = smoothness(robot, q, lp) if len(q) >= 3 else (0.0, 0.0)
     kmax, smax = base_violations(robot, q, lp.min_segment_m)
@@ -249,7 +251,7 @@ def evaluate_trajectory(robot: RobotModel, world, q_traj: np.ndarray, target_goa
     dynamic_ok = not ({"curvature", "slip", "joint_limit"} & set(defects))
     success = pos_err < lp.pos_tol_m and rot_err < lp.rot_tol_rad and motion.collision_free and not selfc and dynamic_ok
     return TrajectoryMetrics(success, pos_err, rot_err, not motion.collision_free, selfc, float(motion.min_distance), jl,
-                             lb, la, sm_mean, kmax, smax, defects)  # fmt: skip
+                             jl_rad, lb, la, sm_mean, kmax, smax, defects)  # fmt: skip
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """Typed run configurations, loaded strictly from TOML (``pipelines/training/*.toml``).
 
-Field names equal TOML keys, so a typo fails at load with the offending key; related fields are
-checked together in ``__post_init__``. The defaults are the paper's GPU settings (Appendix C,
+Field names equal TOML keys, so a typo fails at load with the offending key, and values are
+checked against the annotations (``rlmm_core.config.from_table``, the loader of every config);
+related fields are checked together in ``__post_init__``. The defaults are the paper's GPU settings (Appendix C,
 Table "Principal training and reward hyperparameters"); ``pipelines/training/cpu_small.toml``
 shrinks widths, point stages, batch and budgets for this 2-core machine.
 """
@@ -10,17 +11,16 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from datagen.resources import named_toml, resource_dir
+from rlmm_core.config import from_table
 from training.errors import ConfigError
 
-HORIZON = 50  # H, waypoints per chunk (Appendix C)
-ACTION_DIM = 9  # d = d_w: x, y, theta + six Z1 joints
-GOAL_DIM = 3 + 4 + 3 * 4  # obs_goal: pos, quat_wxyz, G = 4 goal points
+from planner.robot.model import DOF as ACTION_DIM  # d = d_w: x, y, theta + the arm joints (the robot's)
+
 PREDICTIONS = ("data", "velocity")  # ModelConfig.prediction
 
 
@@ -42,13 +42,24 @@ class ModelConfig:
     # "data": the clean chunk a_1, turned into the velocity (a_1_hat - a_t) / (1 - t) (x-prediction,
     # as in JiT, Li & He 2025); "velocity": v directly. docs/DECISIONS.md, "Flow parameterization".
     prediction: str = "data"
-    # A whole-chunk head: an MLP from the conditioning (+ flow time) to all 50 x 9 outputs, added to the
+    # A whole-chunk head: an MLP from the conditioning (+ flow time) to all H x 9 outputs, added to the
     # per-token head. Memorizes goal -> end pose ~3x more precisely at equal steps (docs/DECISIONS.md).
     chunk_head: bool = True
+    # the dataset's dims (manifest ``dims``), set by ``training pretrain`` from the dataset and
+    # kept in every checkpoint's config: H waypoints per chunk, G gripper goal points
+    horizon: int = 50
+    goal_points: int = 4
+
+    @property
+    def goal_dim(self) -> int:
+        """Width of ``obs_goal``: position, quaternion wxyz, G goal points."""
+        return 3 + 4 + 3 * self.goal_points
 
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTIONS:
             raise ConfigError(f"model.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        if self.horizon < 3 or self.goal_points < 3:
+            raise ConfigError(f"model: horizon {self.horizon} and goal_points {self.goal_points} must be >= 3")
         if len(self.stage_points) != len(self.stage_dims):
             raise ConfigError(f"model: stage_points {self.stage_points} and stage_dims {self.stage_dims} differ in length")
         if self.sampling not in ("fps", "grid"):
@@ -219,46 +230,7 @@ class TrainingConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "config") -> "TrainingConfig":
-        return _build(cls, d, where)
-
-
-def _coerce(value: Any, tp: Any, where: str) -> Any:
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
-        elem = args[0]
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_coerce(v, elem, where) for v in value)
-        if len(value) != len(args):
-            raise ConfigError(f"{where}: expected {len(args)} values, got {list(value)}")
-        return tuple(_coerce(v, a, where) for v, a in zip(value, args))
-    if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
-        return float(value)
-    if tp is int and isinstance(value, int) and not isinstance(value, bool):
-        return value
-    if tp in (str, bool) and isinstance(value, tp):
-        return value
-    raise ConfigError(f"{where}: expected {getattr(tp, '__name__', tp)}, got {value!r}")
-
-
-def _build(cls: type, d: dict[str, Any], where: str) -> Any:
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: expected a table, got {d!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(names))})")
-    kwargs = {}
-    for key, value in d.items():
-        tp = hints[key]
-        if dataclasses.is_dataclass(tp):
-            kwargs[key] = _build(tp, value, f"{where}.{key}")
-        else:
-            kwargs[key] = _coerce(value, tp, f"{where}.{key}")
-    return cls(**kwargs)
+        return from_table(cls, d, where, ConfigError)
 
 
 TRAINING_CONFIGS_DIR = resource_dir("pipelines") / "training"
@@ -275,4 +247,4 @@ def load_config(path: str | Path) -> TrainingConfig:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return _build(TrainingConfig, data, str(path))
+    return from_table(TrainingConfig, data, str(path), ConfigError)

@@ -8,6 +8,8 @@ from planner.expert import ExpertPlanner
 from planner.quality import POS_TOL_M, ROT_TOL_RAD, Checker, label
 from planner.tasks import Rejections, Task
 
+pytestmark = pytest.mark.slow  # builds the expert planner's NLPs and plans with IPOPT
+
 
 def test_tasks_are_feasible_and_start_collision_free(planner, proc_scene, solved, robot):
     assert solved, "no task could be sampled in the test scene"
@@ -28,7 +30,7 @@ def test_a_converged_plan_is_collision_free_reaches_the_target_and_respects_limi
     m = lab.metrics
     assert not m.in_collision, "fcl found a collision on a converged plan"
     assert m.ee_pos_error_m < POS_TOL_M and m.ee_rot_error_rad < ROT_TOL_RAD
-    assert not m.joint_limit_violation
+    assert not m.joint_limit_violated
     assert m.max_curvature_per_m <= robot.kappa_max + 0.05 and m.max_slip < 0.01
     assert plan.iterations > 0 and plan.solve_time_s > 0
 
@@ -42,7 +44,7 @@ def test_relaxed_plan_is_labelled_suboptimal_with_defects_that_match_its_metrics
     m = lab.metrics
     assert ("goal" in lab.defects) == (m.ee_pos_error_m >= POS_TOL_M or m.ee_rot_error_rad >= ROT_TOL_RAD)
     assert ("collision" in lab.defects) == m.in_collision
-    assert ("joint_limit" in lab.defects) == m.joint_limit_violation
+    assert ("joint_limit" in lab.defects) == m.joint_limit_violated
 
 
 def test_unreachable_or_buried_targets_are_rejected_with_the_reason(planner, proc_scene, solved):
@@ -88,3 +90,30 @@ def test_a_timeout_inside_a_solve_is_a_status(robot, proc_scene, solved):
     task, _ = solved[0]
     plan = p.plan(proc_scene, task)
     assert plan.status == "Maximum_CpuTime_Exceeded" and not plan.success
+
+
+def _first_task(planner, scene, seeds=range(8)):
+    for seed in seeds:
+        task = planner.make_task(scene, np.random.default_rng(seed), f"{scene.id}-{seed}", seed)
+        if task is not None:
+            return task
+    pytest.skip(f"no task in {scene.id}")
+
+
+@pytest.mark.slow
+def test_two_scenes_planned_alternately_give_the_plans_of_each_alone(planner, proc_scene, robot):
+    """No hidden state: the grid is an argument of each solve, so two planners (one compiled
+    library, shared by both) serving two scenes in turn give the plans each gives alone."""
+    from datagen.scenes import generate
+
+    other = generate(5)
+    p2 = ExpertPlanner(robot)
+    ta, tb = _first_task(planner, proc_scene), _first_task(p2, other)
+
+    def q(pl, scene, task):
+        return pl.plan(scene, task, "converged", np.random.default_rng(0)).q
+
+    qa, qb = q(planner, proc_scene, ta), q(p2, other, tb)
+    for pl, scene, task, want in ((p2, proc_scene, ta, qa), (planner, other, tb, qb), (planner, proc_scene, ta, qa),
+                                  (p2, other, tb, qb)):
+        np.testing.assert_array_equal(q(pl, scene, task), want)

@@ -66,6 +66,7 @@ def test_c_esdf_hessian_matches_finite_differences(esdf_lib, proc_scene):
     assert worst < 1e-6
 
 
+@pytest.mark.slow
 def test_native_and_interpreted_trajectory_nlps_agree(robot, proc_scene):
     """Same objective at the guess and the same iterates: the generated C is the same problem
     (both with L-BFGS; the interpreted back end has no Gauss-Newton Hessian)."""
@@ -84,13 +85,12 @@ def test_native_and_interpreted_trajectory_nlps_agree(robot, proc_scene):
     goal = np.asarray(robot.goal_points_local) + guess[-1, :3] + [0.3, 0.0, 0.6]
     out = {}
     for name, nlp in (("nat", nat), ("py", py)):
-        nlp.problem.bind(proc_scene.esdf)
         p = nlp.param_vector(guess[0], goal, 8.0, guess)
         x0 = nlp.guess_to_x(guess)
         res = []
         for it in (0, 3):
             s = nlp._solver(it, 1e-8, 1e3, 100, 60.0, 1e-12)
-            sol = s(x0=x0, p=p, lbx=nlp.lbx, ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg)
+            sol = s(proc_scene.esdf, x0=x0, p=p, lbx=nlp.lbx, ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg)
             res.append((float(sol["f"]), np.asarray(sol["x"]).ravel()))
         out[name] = res
     (f0n, _), (_, x3n) = out["nat"]
@@ -99,6 +99,7 @@ def test_native_and_interpreted_trajectory_nlps_agree(robot, proc_scene):
     assert np.abs(x3n - x3p).max() < 1e-6
 
 
+@pytest.mark.slow
 def test_libraries_are_cached_by_source(tmp_path, monkeypatch):
     monkeypatch.setenv("RLMM_CACHE_DIR", str(tmp_path))
     src = native.esdf_source({"esdf_c": 3})

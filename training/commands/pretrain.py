@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 NAME = "pretrain"
@@ -43,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
     rt = Runtime(cfg.runtime)
     torch.manual_seed(cfg.pretrain.seed)
     ds, _ = open_split(args.dataset, "il", cfg.pretrain.batch_size, shuffle=True, seed=cfg.pretrain.seed)
+    # the networks' H and G are the dataset's (its manifest dims), not constants of the code
+    cfg.model = dataclasses.replace(cfg.model, horizon=int(ds.dims["H"]), goal_points=int(ds.dims["G"]))
 
     def batches(epoch: int):
         return rt.batches(ds, epoch)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from training.configs import ACTION_DIM, GOAL_DIM, HORIZON, ModelConfig
+from training.configs import ACTION_DIM, ModelConfig
 from training.models.layers import MLP, Block, sinusoidal_embedding
 from training.models.point_transformer import NeighbourCache, ObservationEncoder, ObsFeatures
 
@@ -41,7 +41,7 @@ ONE_MINUS_T_MIN = 0.05
 
 def build_encoder(cfg: ModelConfig) -> ObservationEncoder:
     return ObservationEncoder(cfg.stage_points, cfg.stage_dims, cfg.knn_k, cfg.width, cfg.sampling,
-                              cfg.stage_voxel_m, state_dim=6, goal_dim=GOAL_DIM)
+                              cfg.stage_voxel_m, state_dim=6, goal_dim=cfg.goal_dim)
 
 
 def logit_normal_time(n: int, mu: float, sigma: float, generator: torch.Generator | None = None,
@@ -61,7 +61,8 @@ class FlowPolicy(nn.Module):
         self.register_buffer("action_mean", torch.as_tensor(action_mean, dtype=torch.float32).reshape(ACTION_DIM))
         self.register_buffer("action_std", torch.as_tensor(action_std, dtype=torch.float32).reshape(ACTION_DIM).clamp_min(STD_FLOOR))
         self.action_in = nn.Linear(ACTION_DIM, D)
-        self.pos = nn.Parameter(torch.randn(1, HORIZON, D) * 0.02)
+        self.horizon = cfg.horizon  # H of the dataset it is trained on
+        self.pos = nn.Parameter(torch.randn(1, cfg.horizon, D) * 0.02)
         self.time_mlp = MLP((D, D, D))
         self.blocks = nn.ModuleList(Block(D, cfg.heads, cross=True) for _ in range(cfg.flow_layers))
         self.ln_out = nn.LayerNorm(D)
@@ -70,7 +71,7 @@ class FlowPolicy(nn.Module):
         self.neighbour_cache: NeighbourCache | None = None  # not a module state: never saved
         self.chunk_head = None
         if cfg.chunk_head:  # zero-initialised last layer: training starts from the per-token head alone
-            self.chunk_head = MLP((D, 4 * D, HORIZON * ACTION_DIM))
+            self.chunk_head = MLP((D, 4 * D, self.horizon * ACTION_DIM))
             nn.init.zeros_(self.chunk_head[-1].weight)
             nn.init.zeros_(self.chunk_head[-1].bias)
 
@@ -111,7 +112,7 @@ class FlowPolicy(nn.Module):
             x = blk(x, ctx)
         out = self.head(self.ln_out(x))
         if self.chunk_head is not None:
-            out = out + self.chunk_head(c).view(-1, HORIZON, ACTION_DIM)
+            out = out + self.chunk_head(c).view(-1, self.horizon, ACTION_DIM)
         if self.prediction == "velocity":
             return out
         return (out - a_t) / (1.0 - t).clamp_min(ONE_MINUS_T_MIN)[:, None, None]
@@ -152,7 +153,7 @@ class FlowPolicy(nn.Module):
         feat = self.encode(batch)
         B = feat.cond.shape[0]
         if w is None:
-            w = torch.randn(B, HORIZON, ACTION_DIM, generator=generator)
+            w = torch.randn(B, self.horizon, ACTION_DIM, generator=generator)
         a = self.unnormalize(self.decode(feat, w.to(self.device), self.anchor(batch["obs_state"]), steps))
         a = a.float().to(batch["obs_state"].device)
         a[:, 0, :3] = 0.0
