@@ -43,7 +43,7 @@ draw_rollouts = 0
 [runtime]
 device = "cpu"
 """
-STEPS = 1000
+STEPS = 1500  # 8 rows: 400 steps gave 5 / 8, 800 gave 6 / 8, 1,500 gave 8 / 8 (2.2 min on one thread, load ~3)
 
 
 @pytest.fixture(scope="module")
