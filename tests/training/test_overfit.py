@@ -13,18 +13,10 @@ import pytest
 
 from training.cli import main
 
-CONFIG = """
-[model]
-stage_points = [128, 32]
-stage_dims = [32, 64]
-sampling = "grid"
-stage_voxel_m = [0.15, 0.4]
-knn_k = 16
-width = 64
-heads = 4
-flow_layers = 2
-critic_layers = 1
-steer_layers = 1
+#: cpu_hour's networks with a lighter first encoder stage (128 tokens), as one TOML table
+MODEL = dict(stage_points=[128, 32], stage_dims=[32, 64], sampling='"grid"', stage_voxel_m=[0.15, 0.4], knn_k=16,
+             width=64, heads=4, flow_layers=2, critic_layers=1, steer_layers=1)
+CONFIG = "[model]\n" + "\n".join(f"{k} = {v}" for k, v in MODEL.items()) + """
 [pretrain]
 lr = 2e-3
 batch_size = 8
