@@ -34,6 +34,7 @@ def _fake_metric(row, q):
     end = q[-1, :2]
     goal = target_pose_world(row["start_q"], row["obs_goal"])[:2, 3]
     return SimpleNamespace(success=np.linalg.norm(end - goal) < 0.5, in_collision=bool((q[:, 3:] > 1).any()),
+                           ee_pos_error_m=float(np.linalg.norm(end - goal)),
                            self_collision=False, joint_limit_violated=False,
                            smoothness=float(np.square(np.diff(q, 2, axis=0)).sum()),
                            base_path_length_m=float(np.linalg.norm(np.diff(q[:, :2], axis=0), axis=1).sum()),
