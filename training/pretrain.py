@@ -66,8 +66,9 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
     keeps the checkpoint with the best success (ties: the lower validation loss).
 
     ``runtime`` (default: ``cfg.runtime`` resolved) puts the policy on its device; batches are
-    moved there as they arrive. ``action_stats`` (mean [9], std [9]) must be given for a fresh run; on resume they come from
-    the checkpoint (and the checkpoint's config replaces ``cfg``, like nanoGPT's resume).
+    moved there as they arrive. ``action_stats`` (mean [9], std [9]) must be given for a fresh
+    run; on resume they come from the checkpoint (and the checkpoint's config replaces ``cfg``,
+    like nanoGPT's resume).
     """
     out_dir = Path(out_dir)
     ckpt_path = out_dir / CKPT_NAME

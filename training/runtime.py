@@ -82,7 +82,7 @@ class Runtime:
         worker reads its own row groups), pinned for the copy to a GPU, then moved to the device."""
         dataset.set_epoch(epoch)
         it: Iterable = dataset
-        if self.cfg.num_workers > 0:
+        if self.cfg.num_workers > 0:  # not persistent: each epoch's workers see its set_epoch shuffle
             from torch.utils.data import DataLoader
 
             it = DataLoader(dataset, batch_size=None, num_workers=self.cfg.num_workers,
