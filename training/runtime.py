@@ -90,7 +90,3 @@ class Runtime:
         for batch in it:
             yield self.to(batch)
 
-
-def cpu_runtime() -> Runtime:
-    """The runtime for code that must run on the CPU whatever the config says (tests, tools)."""
-    return Runtime(RuntimeConfig(device="cpu", amp="off"))

@@ -35,7 +35,7 @@ draw_rollouts = 0
 [runtime]
 device = "cpu"
 """
-STEPS = 1500  # 8 rows: 400 steps gave 5 / 8, 800 gave 6 / 8, 1,500 gave 8 / 8 (2.2 min on one thread, load ~3)
+STEPS = 1500  # 8 rows: 400 steps gave 5 / 8, 800 gave 6 / 8, 1,500 gave 8 / 8 (2.2 min, one thread, load ~3); also 8 / 8 on generation seed 1
 
 
 @pytest.fixture(scope="module")
