@@ -64,6 +64,10 @@ def config_of(blob: dict[str, Any]) -> TrainingConfig:
     cfg = blob["config"]
     if "prediction" not in cfg.get("model", {}):  # written before these keys existed: v head, no chunk head
         cfg = {**cfg, "model": {**cfg["model"], "prediction": "velocity", "chunk_head": False}}
+    if "action_frame" not in cfg.get("model", {}):  # written before the goal frame: the start frame
+        cfg = {**cfg, "model": {**cfg["model"], "action_frame": "start"}}
+    if "normalization" not in cfg.get("model", {}):  # and per-channel statistics
+        cfg = {**cfg, "model": {**cfg["model"], "normalization": "channel"}}
     return TrainingConfig.from_dict(cfg, "checkpoint config")
 
 

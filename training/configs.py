@@ -22,6 +22,8 @@ from training.errors import ConfigError
 from planner.robot.model import DOF as ACTION_DIM  # d = d_w: x, y, theta + the arm joints (the robot's)
 
 PREDICTIONS = ("data", "velocity")  # ModelConfig.prediction
+FRAMES = ("start", "goal")  # ModelConfig.action_frame (training/models/goal_frame.py)
+NORMALIZATIONS = ("waypoint", "channel")  # ModelConfig.normalization
 
 
 @dataclass
@@ -45,6 +47,14 @@ class ModelConfig:
     # A whole-chunk head: an MLP from the conditioning (+ flow time) to all H x 9 outputs, added to the
     # per-token head. Memorizes goal -> end pose ~3x more precisely at equal steps (docs/DECISIONS.md).
     chunk_head: bool = True
+    # The frame the policy sees and emits: "start" (robot-centric, as the paper describes; the
+    # dataset's action_local) or "goal" (a planar frame at the target, training/models/goal_frame.py,
+    # what the CPU configurations use). docs/DECISIONS.md, "Training that fits".
+    action_frame: str = "start"
+    # Action statistics per "channel" (9 values over all waypoints) or per "waypoint" (mean / std of
+    # each of the H x 9 entries): per waypoint, the end of a goal-frame chunk (spread ~0.2 m) is not
+    # drowned in the loss by its start (spread ~3 m).
+    normalization: str = "channel"
     # the dataset's dims (manifest ``dims``), set by ``training pretrain`` from the dataset and
     # kept in every checkpoint's config: H waypoints per chunk, G gripper goal points
     horizon: int = 50
@@ -58,6 +68,10 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.prediction not in PREDICTIONS:
             raise ConfigError(f"model.prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        if self.action_frame not in FRAMES:
+            raise ConfigError(f"model.action_frame must be one of {FRAMES}, got {self.action_frame!r}")
+        if self.normalization not in NORMALIZATIONS:
+            raise ConfigError(f"model.normalization must be one of {NORMALIZATIONS}, got {self.normalization!r}")
         if self.horizon < 3 or self.goal_points < 3:
             raise ConfigError(f"model: horizon {self.horizon} and goal_points {self.goal_points} must be >= 3")
         if len(self.stage_points) != len(self.stage_dims):

@@ -92,7 +92,7 @@ def method_policy(method, name: str, t: int | None = None) -> Policy:
 
     @torch.no_grad()
     def act(batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        a = method.flow.unnormalize(method.policy_action(batch, t=t)).float().to(batch["obs_state"].device)
+        a = method.flow.to_local(method.policy_action(batch, t=t), batch["obs_goal"]).float().to(batch["obs_state"].device)
         a[:, 0, :3] = 0.0
         a[:, 0, 3:] = batch["obs_state"].float()
         return a

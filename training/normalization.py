@@ -1,10 +1,12 @@
-"""Per-channel statistics of ``action_local`` for the flow policy's action normalisation.
+"""Statistics of the expert chunks for the flow policy's action normalisation.
 
-Source, in order: the dataset's ``stats.json`` if it holds per-channel (9-value) ``mean`` and
-``std`` of ``action_local`` (computed by the dataset tools over the split); otherwise one
-streaming pass over the training split at pretrain start (float64 sums, population std over all
-B x 50 rows). Either way the result is stored in the checkpoint as the flow policy's buffers and
-the source is recorded in the checkpoint's ``meta.action_stats_source``.
+Per channel, in the start frame (``model.normalization = "channel"``, ``action_frame = "start"``,
+the paper configuration): the dataset's ``stats.json`` if it holds per-channel (9-value) ``mean``
+and ``std`` of ``action_local`` (computed by the dataset tools over the split). Any other choice
+(the goal frame, per-waypoint [H, 9] statistics) or a dataset without them: one streaming pass
+over the training split at pretrain start (float64 sums, population std). Either way the result
+is stored in the checkpoint as the flow policy's buffers and the source is recorded in the
+checkpoint's ``meta.action_stats_source``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import torch
 
 from training.configs import ACTION_DIM
 from training.errors import TrainingError
+
+HEADING = 2  # the base heading theta in an action row [x, y, theta, q1..q6]
 
 
 def stats_from_json(dataset_dir: str | Path, split: str = "il") -> tuple[np.ndarray, np.ndarray] | None:
@@ -44,17 +48,44 @@ def stats_from_json(dataset_dir: str | Path, split: str = "il") -> tuple[np.ndar
     return None
 
 
-def streaming_stats(batches: Iterable[dict[str, torch.Tensor]]) -> tuple[np.ndarray, np.ndarray]:
-    """One pass: per-channel mean and population std of ``action_local`` over all rows."""
+def streaming_stats(batches: Iterable[dict[str, torch.Tensor]], frame: str = "start",
+                    per: str = "channel") -> tuple[np.ndarray, np.ndarray]:
+    """One pass: mean and population std of ``action_local`` in the policy's ``frame`` ("goal":
+    each chunk in the frame at its target, training/models/goal_frame.py), ``per`` "channel"
+    ([9], over all rows and waypoints) or "waypoint" ([H, 9], over rows).
+
+    Per waypoint, the heading's std is its spread *as an angle*: the smaller of the linear std
+    and the circular std sqrt(-2 ln R), R the length of the mean unit vector. Why: the end of a
+    goal-frame chunk has two headings 2 pi apart for one end pose (the base turned left or right
+    to reach it), which make the linear std 2.7 rad where the pose spreads 0.85 rad; scaled by
+    2.7, heading errors were cheap in the loss and the final end-effector error of sampled chunks
+    was 0.41 m, against 0.21 m with the angular spread (BENCHMARKS.md, "Training that fits").
+    """
+    from training.models.goal_frame import GoalFrame
+
     n = 0
     s1 = np.zeros(ACTION_DIM)
     s2 = np.zeros(ACTION_DIM)
+    c1 = s1_heading = np.zeros(1)
     for batch in batches:
-        a = batch["action_local"].detach().cpu().double().reshape(-1, ACTION_DIM).numpy()
+        a = batch["action_local"].detach().cpu().double()
+        if frame == "goal":
+            a = GoalFrame(batch["obs_goal"].cpu()).chunk_in(a)
+        a = (a.reshape(-1, ACTION_DIM) if per == "channel" else a).numpy()
+        if n == 0 and per == "waypoint":
+            s1, s2 = np.zeros(a.shape[1:]), np.zeros(a.shape[1:])
+            c1, s1_heading = np.zeros(a.shape[1]), np.zeros(a.shape[1])
         n += a.shape[0]
         s1 += a.sum(0)
         s2 += np.square(a).sum(0)
+        if per == "waypoint":
+            c1 += np.cos(a[..., HEADING]).sum(0)
+            s1_heading += np.sin(a[..., HEADING]).sum(0)
     if n == 0:
         raise TrainingError("the training split is empty: no action_local rows to compute statistics from")
     mean = s1 / n
-    return mean, np.sqrt(np.maximum(s2 / n - mean**2, 0.0))
+    std = np.sqrt(np.maximum(s2 / n - mean**2, 0.0))
+    if per == "waypoint":
+        R = np.clip(np.hypot(c1, s1_heading) / n, 1e-12, 1.0)
+        std[:, HEADING] = np.minimum(std[:, HEADING], np.sqrt(-2.0 * np.log(R)))
+    return mean, std

@@ -43,7 +43,7 @@ def validation_loss_hook(batches: list[dict[str, torch.Tensor]], cfg: TrainingCo
         gen = torch.Generator().manual_seed(cfg.pretrain.seed + 1)
         total, n = 0.0, 0
         for b in batches:
-            a1 = policy.normalize(b["action_local"].float().to(policy.device))
+            a1 = policy.target(b)
             a0 = torch.randn(a1.shape, generator=gen).to(policy.device)
             t = logit_normal_time(a1.shape[0], cfg.pretrain.time_mu, cfg.pretrain.time_sigma, generator=gen).to(policy.device)
             total += float(policy.flow_loss(policy.encode(b), a1, a0, t).sum())
@@ -140,7 +140,7 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             if i < batch_in_epoch:  # resumed mid-epoch: skip what this epoch already trained on
                 continue
             batch = rt.to(batch)
-            a1 = policy.normalize(batch["action_local"].float())  # [B, 50, 9]
+            a1 = policy.target(batch)  # [B, 50, 9], the policy's frame
             a0 = torch.randn_like(a1)
             t = logit_normal_time(a1.shape[0], pc.time_mu, pc.time_sigma, device=rt.device)
             with rt.autocast():

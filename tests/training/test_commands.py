@@ -77,8 +77,8 @@ def test_bad_config_key_and_missing_checkpoint(tiny_ds, tmp_path, capsys):
 def test_pretrain_then_posttrain_through_the_loader(tiny_ds, tmp_path, capsys):
     cfg = str(_config(tmp_path))
     assert main(["pretrain", str(tiny_ds), "--out", str(tmp_path), "--config", cfg, "--no-progress"]) == 0
-    # normalization comes from the dataset's own statistics (stats.json has per-channel action_local)
-    assert "action_local statistics from stats.json" in capsys.readouterr().out
+    # start frame, per channel: the normalization comes from the dataset's own statistics
+    assert "action statistics from stats.json" in capsys.readouterr().out
     assert main(["posttrain", str(tiny_ds), "--flow", str(tmp_path / "flow.pt"), "--method", "rlmm_flow", "iql",
                  "--out", str(tmp_path), "--config", cfg, "--no-progress"]) == 0
     assert (tmp_path / "rlmm_flow.pt").is_file() and (tmp_path / "eval_curves.png").is_file()

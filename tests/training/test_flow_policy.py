@@ -42,7 +42,7 @@ def test_twenty_euler_steps_of_known_fields_land_where_they_should():
     p = _policy()
     batch = make_batch(2)
     feat = p.encode(batch)
-    anchor = p.anchor(batch["obs_state"])
+    anchor = p.anchor(batch["obs_state"], batch["obs_goal"])
     w = torch.randn(2, 50, 9)
     c = torch.randn(2, 50, 9)
     p.velocity = lambda f, a, t: c  # type: ignore[method-assign]  # constant field: a_1 = w + c
@@ -109,7 +109,7 @@ def test_data_prediction_head_gives_the_rectified_velocity_and_lands_on_its_pred
     torch.testing.assert_close(p.velocity(feat, a_t, t), (target - a_t) / (1 - t)[:, None, None])
     # near t = 1 the divisor is clamped: the velocity stays finite however close t gets
     assert torch.isfinite(p.velocity(feat, a_t, torch.tensor([1.0, 0.999999]))).all()
-    out = p.decode(feat, torch.randn(2, 50, 9), p.anchor(batch["obs_state"]), steps=20)
+    out = p.decode(feat, torch.randn(2, 50, 9), p.anchor(batch["obs_state"], batch["obs_goal"]), steps=20)
     torch.testing.assert_close(out[:, 1:], target.expand(2, -1, -1)[:, 1:], rtol=1e-5, atol=1e-5)
     # the loss is still Appendix C's velocity loss; a head predicting a_1 exactly makes it zero
     a1, a0 = target.expand(2, -1, -1), torch.randn(2, 50, 9)

@@ -15,7 +15,7 @@ from training.pretrain import pretrain
 
 def _run(tmp_path, steps, source, resume=False):
     cfg = tiny_config(max_steps=steps)
-    stats = streaming_stats(source(0))
+    stats = streaming_stats(source(0), cfg.model.action_frame, cfg.model.normalization)
     return pretrain(cfg, source, tmp_path, action_stats=stats, stats_source="streaming pass", resume=resume,
                     progress=False, log=lambda s: None)
 
@@ -25,7 +25,7 @@ def _eval_loss(policy, batches, seed=123):
     total = 0.0
     with torch.no_grad():
         for b in batches:
-            a1 = policy.normalize(b["action_local"])
+            a1 = policy.target(b)
             a0 = torch.randn(a1.shape, generator=g)
             t = torch.sigmoid(torch.randn(a1.shape[0], generator=g) * 1.2 - 1.2)
             total += policy.flow_loss(policy.encode(b), a1, a0, t).mean().item()

@@ -52,11 +52,15 @@ def run(args: argparse.Namespace) -> int:
 
     stats, source = None, None
     if not args.resume:
-        stats = stats_from_json(args.dataset, "il")
+        frame, per = cfg.model.action_frame, cfg.model.normalization
+        # stats.json holds the start frame's per channel; any other needs one pass over il
+        stats = stats_from_json(args.dataset, "il") if (frame, per) == ("start", "channel") else None
         source = "stats.json"
         if stats is None:
-            stats, source = streaming_stats(batches(0)), "streaming pass over il at pretrain start"
-        print(f"action_local statistics from {source}: std {[round(float(s), 4) for s in stats[1]]}")
+            stats = streaming_stats(batches(0), frame, per)
+            source = f"streaming pass over il at pretrain start, {frame} frame, per {per}"
+        std = stats[1] if stats[1].ndim == 1 else stats[1][-1]  # per waypoint: the last waypoint's
+        print(f"action statistics from {source}: std{'' if stats[1].ndim == 1 else ' of the last waypoint'} {[round(float(s), 4) for s in std]}")
     hook = _eval_hook(args, cfg) if cfg.pretrain.eval_every else None
     out = pretrain(cfg, batches, args.out, action_stats=stats, stats_source=source or "", resume=args.resume,
                    meta={"dataset": str(Path(args.dataset).resolve()), "config_file": args.config},

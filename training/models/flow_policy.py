@@ -17,6 +17,11 @@ the per-token head: the end pose is a function of the goal that the per-token pa
 reaches the tokens as one added vector) learned ~3x less precisely at equal steps (probe: 30 rows,
 3,000 steps, final-waypoint error 5.7 -> 1.7 cm; BENCHMARKS.md "Training that fits").
 
+With ``model.action_frame = "goal"`` (the default) every coordinate the network sees and emits is
+in a planar frame at the target (``training.models.goal_frame``): the end of a chunk is then nearly
+the same pose for every task instead of a rotation of the whole task. ``target``, ``anchor`` and
+``to_local`` convert at the boundary, so callers hand in and get back start-frame chunks.
+
 Sampling (``decode``) is explicit Euler with uniform steps (20 by default) from a_0 = w. The
 observation is encoded once and reused by every step. Row 0 is anchored to the current
 configuration: after each step it is set to the rectified-flow path of a known row,
@@ -30,6 +35,7 @@ import torch
 import torch.nn as nn
 
 from training.configs import ACTION_DIM, ModelConfig
+from training.models.goal_frame import START_FEATURES, GoalFrame
 from training.models.layers import MLP, Block, sinusoidal_embedding
 from training.models.point_transformer import NeighbourCache, ObservationEncoder, ObsFeatures
 
@@ -40,8 +46,9 @@ ONE_MINUS_T_MIN = 0.05
 
 
 def build_encoder(cfg: ModelConfig) -> ObservationEncoder:
+    state_dim = 6 + (START_FEATURES if cfg.action_frame == "goal" else 0)  # + where the robot starts
     return ObservationEncoder(cfg.stage_points, cfg.stage_dims, cfg.knn_k, cfg.width, cfg.sampling,
-                              cfg.stage_voxel_m, state_dim=6, goal_dim=cfg.goal_dim)
+                              cfg.stage_voxel_m, state_dim=state_dim, goal_dim=cfg.goal_dim)
 
 
 def logit_normal_time(n: int, mu: float, sigma: float, generator: torch.Generator | None = None,
@@ -58,8 +65,15 @@ class FlowPolicy(nn.Module):
         super().__init__()
         D = cfg.width
         self.encoder = build_encoder(cfg)
-        self.register_buffer("action_mean", torch.as_tensor(action_mean, dtype=torch.float32).reshape(ACTION_DIM))
-        self.register_buffer("action_std", torch.as_tensor(action_std, dtype=torch.float32).reshape(ACTION_DIM).clamp_min(STD_FLOOR))
+        # [9] per channel, or [H, 9] per waypoint (``model.normalization``; 9 values are repeated)
+        shape = (cfg.horizon, ACTION_DIM) if cfg.normalization == "waypoint" else (ACTION_DIM,)
+
+        def stat(x) -> torch.Tensor:
+            x = torch.as_tensor(x, dtype=torch.float32)
+            return (x.reshape(ACTION_DIM).expand(shape) if x.numel() == ACTION_DIM else x.reshape(shape)).clone()
+
+        self.register_buffer("action_mean", stat(action_mean))
+        self.register_buffer("action_std", stat(action_std).clamp_min(STD_FLOOR))
         self.action_in = nn.Linear(ACTION_DIM, D)
         self.horizon = cfg.horizon  # H of the dataset it is trained on
         self.pos = nn.Parameter(torch.randn(1, cfg.horizon, D) * 0.02)
@@ -68,6 +82,7 @@ class FlowPolicy(nn.Module):
         self.ln_out = nn.LayerNorm(D)
         self.head = nn.Linear(D, ACTION_DIM)
         self.prediction = cfg.prediction
+        self.action_frame = cfg.action_frame
         self.neighbour_cache: NeighbourCache | None = None  # not a module state: never saved
         self.chunk_head = None
         if cfg.chunk_head:  # zero-initialised last layer: training starts from the per-token head alone
@@ -85,22 +100,45 @@ class FlowPolicy(nn.Module):
         With ``self.neighbour_cache`` set and episode ids in the batch, the encoder's neighbour
         indices are computed once per observation and reused (training loops set it)."""
         pts, types, state, goal = (batch[prefix + k].to(self.device) for k in ("obs_points", "obs_types", "obs_state", "obs_goal"))
+        if self.action_frame == "goal":
+            gf = GoalFrame(goal)
+            pts, goal = gf.points_in(pts), gf.goal_in(goal)
+            state = torch.cat([state.float(), gf.start_features().float()], dim=-1)
         nbrs = None
         if self.neighbour_cache is not None and "episode_id" in batch:
             nbrs = self.neighbour_cache.get(self.encoder, pts, [prefix + str(e) for e in batch["episode_id"]])
         return self.encoder(pts, types, state, goal, nbrs)
 
-    def normalize(self, a_local: torch.Tensor) -> torch.Tensor:
-        return (a_local - self.action_mean) / self.action_std
+    def normalize(self, a: torch.Tensor) -> torch.Tensor:
+        """Policy-frame chunk -> normalised (``target`` does both steps from a batch)."""
+        return (a - self.action_mean) / self.action_std
 
     def unnormalize(self, a_norm: torch.Tensor) -> torch.Tensor:
         return a_norm * self.action_std + self.action_mean
 
-    def anchor(self, obs_state: torch.Tensor) -> torch.Tensor:
-        """Normalised row 0, [B, 9]: the current configuration in the local frame, [0, 0, 0, q_arm]."""
+    def to_frame(self, a_local: torch.Tensor, obs_goal: torch.Tensor) -> torch.Tensor:
+        """Start-frame chunk [B, H, 9] -> the policy's frame (identity for ``action_frame = "start"``)."""
+        return GoalFrame(obs_goal.to(a_local.device)).chunk_in(a_local) if self.action_frame == "goal" else a_local
+
+    def from_frame(self, a: torch.Tensor, obs_goal: torch.Tensor) -> torch.Tensor:
+        return GoalFrame(obs_goal.to(a.device)).chunk_out(a) if self.action_frame == "goal" else a
+
+    def target(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The batch's expert chunk a_1: ``action_local`` in the policy's frame, normalised [B, H, 9]."""
+        a = batch["action_local"].float().to(self.device)
+        return self.normalize(self.to_frame(a, batch["obs_goal"]))
+
+    def to_local(self, a_norm: torch.Tensor, obs_goal: torch.Tensor) -> torch.Tensor:
+        """Normalised policy-frame chunk -> start-frame chunk (what rollouts and metrics use)."""
+        return self.from_frame(self.unnormalize(a_norm), obs_goal)
+
+    def anchor(self, obs_state: torch.Tensor, obs_goal: torch.Tensor) -> torch.Tensor:
+        """Normalised row 0, [B, 9]: the current configuration, [0, 0, 0, q_arm] in the start frame."""
         obs_state = obs_state.to(self.device)
         row0 = torch.cat([torch.zeros_like(obs_state[:, :3]), obs_state], dim=-1).float()
-        return self.normalize(row0)
+        row0 = self.to_frame(row0[:, None], obs_goal.to(self.device))[:, 0]
+        mean, std = (self.action_mean, self.action_std) if self.action_mean.ndim == 1 else (self.action_mean[0], self.action_std[0])
+        return (row0 - mean) / std
 
     # --- velocity field and loss ---------------------------------------------------------------
     def velocity(self, feat: ObsFeatures, a_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -154,7 +192,8 @@ class FlowPolicy(nn.Module):
         B = feat.cond.shape[0]
         if w is None:
             w = torch.randn(B, self.horizon, ACTION_DIM, generator=generator)
-        a = self.unnormalize(self.decode(feat, w.to(self.device), self.anchor(batch["obs_state"]), steps))
+        goal = batch["obs_goal"].to(self.device)
+        a = self.to_local(self.decode(feat, w.to(self.device), self.anchor(batch["obs_state"], goal), steps), goal)
         a = a.float().to(batch["obs_state"].device)
         a[:, 0, :3] = 0.0
         a[:, 0, 3:] = batch["obs_state"].float()

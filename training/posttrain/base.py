@@ -61,10 +61,11 @@ class PosttrainMethod:
         return torch.randn(B, self.flow.horizon if tokens is None else tokens, ACTION_DIM, generator=self.gen).to(self.device)
 
     @torch.no_grad()
-    def decode(self, feat: ObsFeatures, w: torch.Tensor, obs_state: torch.Tensor) -> torch.Tensor:
-        """pi_dp^W(s, w) -> normalised local chunk [B, 50, 9] (frozen or current flow, no grad)."""
+    def decode(self, feat: ObsFeatures, w: torch.Tensor, batch: dict[str, torch.Tensor], prefix: str = "") -> torch.Tensor:
+        """pi_dp^W(s, w) -> normalised chunk [B, 50, 9] in the policy's frame (frozen or current flow,
+        no grad); ``batch[prefix + 'obs_state' / 'obs_goal']`` anchor row 0 (prefix 'next_' for s')."""
         return self.flow.decode(feat, w.expand(-1, self.flow.horizon, -1) if w.shape[1] == 1 else w,
-                                self.flow.anchor(obs_state), self.steps)
+                                self.flow.anchor(batch[prefix + "obs_state"], batch[prefix + "obs_goal"]), self.steps)
 
     def update(self, batch: dict[str, torch.Tensor], t: int) -> dict[str, float]:
         """One iteration t (1-based, Algorithm 1's counter) -> scalar logs."""
@@ -144,7 +145,7 @@ class FlowFinetuneMethod(PosttrainMethod):
     def update(self, batch: dict[str, torch.Tensor], t: int) -> dict[str, float]:
         pc = self.cfg.posttrain
         f, f_next = self.encode(batch), self.encode(batch, "next_")
-        a = self.flow.normalize(batch["action_local"].float())
+        a = self.flow.target(batch)
         loss_v, loss_q, weights = self.critic_update(f, f_next, a, batch["reward"].float(), batch["done"].float())
         loss_pi = self.weighted_flow_loss(f, batch, weights)
         step(self.opt_flow, loss_pi, pc.grad_clip)
@@ -157,7 +158,7 @@ class FlowFinetuneMethod(PosttrainMethod):
     def weighted_flow_loss(self, feat: ObsFeatures, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:
         pc = self.cfg.pretrain
         self.flow.train()
-        a1 = self.flow.normalize(batch["action_local"].float())
+        a1 = self.flow.target(batch)
         a0 = torch.randn(a1.shape, generator=self.gen).to(self.device)
         t = torch.sigmoid(torch.randn(a1.shape[0], generator=self.gen) * pc.time_sigma + pc.time_mu).to(self.device)
         return (weights.detach() * self.flow.flow_loss(feat, a1, a0, t)).mean()
@@ -169,7 +170,7 @@ class FlowFinetuneMethod(PosttrainMethod):
         feat = self.encode(batch) if feat is None else feat
         gen = torch.Generator().manual_seed(self.cfg.evaluate.seed)
         w = torch.randn(feat.cond.shape[0], self.flow.horizon, ACTION_DIM, generator=gen).to(self.device)
-        return self.decode(feat, w, batch["obs_state"])
+        return self.decode(feat, w, batch)
 
 
 def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:

@@ -79,14 +79,14 @@ class LatentSteeringMethod(PosttrainMethod):
         clip = self.cfg.posttrain.grad_clip
         gamma, tau = self.cfg.posttrain.gamma, self.cfg.posttrain.tau
         f, f_next = self.encode(batch), self.encode(batch, "next_")
-        a = self.flow.normalize(batch["action_local"].float())
+        a = self.flow.target(batch)
         r, d = batch["reward"].float(), batch["done"].float()
         B = a.shape[0]
         warm = t <= self.n_pre
         # action-space critic (both stages)
         with torch.no_grad():
             w_next = self.prior(B) if warm else self.steered_latent(f_next, t)
-            a_next = self.decode(f_next, w_next, batch["next_obs_state"])
+            a_next = self.decode(f_next, w_next, batch, "next_")
             y_a = r + gamma * (1.0 - d) * self.qa_target(f_next, a_next)
         loss_qa = (self.qa(f, a) - y_a).square().mean()
         step(self.opt_qa, loss_qa, clip)
@@ -98,7 +98,7 @@ class LatentSteeringMethod(PosttrainMethod):
         with torch.no_grad():
             from_prior = (torch.rand(B, generator=self.gen) < self.rho).to(self.device)
             w = torch.where(from_prior[:, None, None], self.prior(B, self.latent_tokens), self.steered_latent(f, t))
-            y_w = self.qa(f, self.decode(f, w, batch["obs_state"]))
+            y_w = self.qa(f, self.decode(f, w, batch))
         loss_qw = (self.qw(f, w) - y_w).square().mean()
         step(self.opt_qw, loss_qw, clip)
         # Gaussian latent steering network, reparameterised: maximise Q^W(s, w_pi)
@@ -114,7 +114,7 @@ class LatentSteeringMethod(PosttrainMethod):
                       t: int | None = None) -> torch.Tensor:
         feat = self.encode(batch) if feat is None else feat
         t = self.cfg.posttrain.total_updates if t is None else t
-        return self.decode(feat, self.steered_latent(feat, t, mean=True), batch["obs_state"])
+        return self.decode(feat, self.steered_latent(feat, t, mean=True), batch)
 
     def q_action(self, feat: ObsFeatures, a: torch.Tensor) -> torch.Tensor:
         return self.qa(feat, a)
