@@ -1,8 +1,9 @@
 """Transformer conditional flow policy over 50 x 9 action chunks (rectified flow, Appendix C).
 
-Actions live in the start-relative frame (``action_local``: base x, y, theta relative to the
-start pose, arm joints unchanged, row 0 = [0, 0, 0, q_arm]) and are normalised per channel with
-the dataset's statistics, so noise a_0 ~ N(0, I) and data a_1 are on one scale. The network sees
+Callers hand in and get back chunks in the start-relative frame (``action_local``: base x, y, theta
+relative to the start pose, arm joints unchanged, row 0 = [0, 0, 0, q_arm]); inside, the policy works
+in its ``model.action_frame`` (below) and normalises with the training split's statistics, per
+channel or per waypoint (``model.normalization``), so noise a_0 ~ N(0, I) and data a_1 are on one scale. The network sees
 50 action tokens (each a waypoint) plus a conditioning token (observation features + flow-time
 embedding) and cross-attends to the encoder's point tokens; it outputs one velocity per token.
 
@@ -17,9 +18,10 @@ the per-token head: the end pose is a function of the goal that the per-token pa
 reaches the tokens as one added vector) learned ~3x less precisely at equal steps (probe: 30 rows,
 3,000 steps, final-waypoint error 5.7 -> 1.7 cm; BENCHMARKS.md "Training that fits").
 
-With ``model.action_frame = "goal"`` (the default) every coordinate the network sees and emits is
-in a planar frame at the target (``training.models.goal_frame``): the end of a chunk is then nearly
-the same pose for every task instead of a rotation of the whole task. ``target``, ``anchor`` and
+With ``model.action_frame = "goal"`` (the CPU configurations; "start" is the default) every
+coordinate the network sees and emits is in a planar frame at the target
+(``training.models.goal_frame``): the end of a chunk is then nearly the same pose for every task
+instead of a rotation of the whole task. ``target``, ``anchor`` and
 ``to_local`` convert at the boundary, so callers hand in and get back start-frame chunks.
 
 Sampling (``decode``) is explicit Euler with uniform steps (20 by default) from a_0 = w. The
