@@ -35,7 +35,7 @@ draw_rollouts = 0
 [runtime]
 device = "cpu"
 """
-STEPS = 1500  # 8 rows: 400 steps gave 5 / 8, 800 gave 6 / 8, 1,500 gave 8 / 8 (2.2 min, one thread, load ~3); also 8 / 8 on generation seed 1
+STEPS = 1500  # 8 rows: 400 steps gave 5 / 8, 800 gave 6 / 8, 1,500 gave 8 / 8 (2.2 min, one thread, load ~3); also 8 / 8 on generation seed 1 (start frame); the goal frame passes too (2.2 min, idle)
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +51,13 @@ def one_scene(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_base_flow_reproduces_its_training_rows_when_executed(one_scene, tmp_path):
+@pytest.mark.parametrize("frame", [
+    "",  # the defaults: robot-centric (start) frame, per-channel statistics (paper)
+    'action_frame = "goal"\nnormalization = "waypoint"\n',  # the CPU configurations' choice
+], ids=["start_frame", "goal_frame"])
+def test_base_flow_reproduces_its_training_rows_when_executed(one_scene, tmp_path, frame):
     cfg = tmp_path / "overfit.toml"
-    cfg.write_text(CONFIG.format(steps=STEPS))
+    cfg.write_text(CONFIG.format(steps=STEPS).replace("[pretrain]", frame + "[pretrain]", 1))
     run, ev = tmp_path / "run", tmp_path / "eval"
     assert main(["pretrain", str(one_scene), "--config", str(cfg), "--out", str(run), "--no-progress"]) == 0
     assert main(["evaluate", str(one_scene), str(run / "flow.pt"), "--config", str(cfg), "--out", str(ev)]) == 0
