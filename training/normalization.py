@@ -63,29 +63,22 @@ def streaming_stats(batches: Iterable[dict[str, torch.Tensor]], frame: str = "st
     """
     from training.models.goal_frame import GoalFrame
 
-    n = 0
-    s1 = np.zeros(ACTION_DIM)
-    s2 = np.zeros(ACTION_DIM)
-    c1 = s1_heading = np.zeros(1)
+    n, s1, s2, cos_sum, sin_sum = 0, 0.0, 0.0, 0.0, 0.0  # sums broadcast to the first batch's shape
     for batch in batches:
         a = batch["action_local"].detach().cpu().double()
         if frame == "goal":
             a = GoalFrame(batch["obs_goal"].cpu()).chunk_in(a)
         a = (a.reshape(-1, ACTION_DIM) if per == "channel" else a).numpy()
-        if n == 0 and per == "waypoint":
-            s1, s2 = np.zeros(a.shape[1:]), np.zeros(a.shape[1:])
-            c1, s1_heading = np.zeros(a.shape[1]), np.zeros(a.shape[1])
         n += a.shape[0]
-        s1 += a.sum(0)
-        s2 += np.square(a).sum(0)
-        if per == "waypoint":
-            c1 += np.cos(a[..., HEADING]).sum(0)
-            s1_heading += np.sin(a[..., HEADING]).sum(0)
+        s1 = s1 + a.sum(0)
+        s2 = s2 + np.square(a).sum(0)
+        cos_sum = cos_sum + np.cos(a[..., HEADING]).sum(0)
+        sin_sum = sin_sum + np.sin(a[..., HEADING]).sum(0)
     if n == 0:
         raise TrainingError("the training split is empty: no action_local rows to compute statistics from")
     mean = s1 / n
     std = np.sqrt(np.maximum(s2 / n - mean**2, 0.0))
     if per == "waypoint":
-        R = np.clip(np.hypot(c1, s1_heading) / n, 1e-12, 1.0)
+        R = np.clip(np.hypot(cos_sum, sin_sum) / n, 1e-12, 1.0)
         std[:, HEADING] = np.minimum(std[:, HEADING], np.sqrt(-2.0 * np.log(R)))
     return mean, std

@@ -50,20 +50,22 @@ class GoalFrame:
         self.yaw = goal_yaw(g[:, 3:7])  # [B]
         self.c, self.s = torch.cos(self.yaw), torch.sin(self.yaw)
 
-    def _b(self, v: torch.Tensor, ndim: int) -> torch.Tensor:
-        return v.reshape(v.shape[0], *([1] * (ndim - 1)))
+    def _broadcast(self, xy: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """cos, sin [B, 1, ...] and origin [B, 1, ..., 2] shaped to act on points [B, ..., 2]."""
+        lead = (xy.shape[0],) + (1,) * (xy.ndim - 2)
+        return self.c.reshape(lead), self.s.reshape(lead), self.origin.reshape(*lead, 2)
 
     def xy_in(self, xy: torch.Tensor) -> torch.Tensor:
         """Robot-frame planar points [B, ..., 2] -> goal frame."""
         xy = xy.double()
-        c, s = self._b(self.c, xy.ndim - 1), self._b(self.s, xy.ndim - 1)
-        d = xy - self.origin.reshape(xy.shape[0], *([1] * (xy.ndim - 2)), 2)
+        c, s, o = self._broadcast(xy)
+        d = xy - o
         return torch.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], dim=-1)
 
     def xy_out(self, xy: torch.Tensor) -> torch.Tensor:
+        """Goal-frame planar points [B, ..., 2] -> robot frame."""
         xy = xy.double()
-        c, s = self._b(self.c, xy.ndim - 1), self._b(self.s, xy.ndim - 1)
-        o = self.origin.reshape(xy.shape[0], *([1] * (xy.ndim - 2)), 2)
+        c, s, o = self._broadcast(xy)
         return torch.stack([o[..., 0] + c * xy[..., 0] - s * xy[..., 1], o[..., 1] + s * xy[..., 0] + c * xy[..., 1]], dim=-1)
 
     def chunk_in(self, a_local: torch.Tensor) -> torch.Tensor:
