@@ -2,7 +2,8 @@
 
 The loop, top to bottom: build (or resume) the policy and Adam; for each epoch, for each batch:
 encode the observation, normalise the expert chunk a_1 = action_local, draw a_0 ~ N(0, I) and
-t = sigmoid(z), z ~ N(-1.2, 1.2^2), minimise ||v(a_t, t, s) - (a_1 - a_0)||^2; log; checkpoint.
+t = sigmoid(z), z ~ N(-1.2, 1.2^2), minimise ||v(a_t, t, s) - (a_1 - a_0)||^2 (plus, with
+``pretrain.goal_loss_weight > 0``, the goal-point loss of ``training.goal_loss``); log; checkpoint.
 Checkpoints carry the config, the action statistics (as the policy's buffers), the optimizer and
 the (epoch, batch-in-epoch, step) position, so ``resume=True`` continues exactly where it left off.
 """
@@ -23,6 +24,7 @@ from tqdm import tqdm
 from training.checkpoint import config_of, flow_policy_from, load_checkpoint, save_checkpoint
 from training.configs import ACTION_DIM, TrainingConfig
 from training.errors import TrainingError
+from training.goal_loss import GoalPointLoss
 from training.models.flow_policy import FlowPolicy, logit_normal_time
 from training.models.point_transformer import NeighbourCache
 from training.runtime import Runtime
@@ -131,6 +133,7 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
         plot_learning_curves(curve.path, out_dir / "curves.png")
         log(f"step {step}: " + ", ".join(f"{k} {v:.4g}" for k, v in {"success": success, **figs}.items()))
 
+    goal_loss = GoalPointLoss() if pc.goal_loss_weight > 0 else None
     losses: list[float] = []
     bar = tqdm(total=pc.max_steps or None, initial=step, disable=not progress, desc="pretrain", unit="step")
     t0, done = time.perf_counter(), False
@@ -144,9 +147,14 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             a0 = torch.randn_like(a1)
             t = logit_normal_time(a1.shape[0], pc.time_mu, pc.time_sigma, device=rt.device)
             with rt.autocast():
-                loss = policy.flow_loss(policy.encode(batch), a1, a0, t).float().mean()
+                flow, a1_hat = policy.flow_terms(policy.encode(batch), a1, a0, t)
+            loss = flow_loss = flow.float().mean()  # the flow loss alone is what is logged (comparable to val_loss)
+            goal_term = None
+            if goal_loss is not None:  # in float32, outside autocast: FK is a chain of small matmuls
+                goal_term = goal_loss(policy, a1_hat.float(), batch["obs_goal"], t).mean()
+                loss = loss + pc.goal_loss_weight * goal_term
             if not math.isfinite(loss.item()):
-                raise FloatingPointError(f"flow loss is {loss.item()} at step {step}")
+                raise FloatingPointError(f"training loss is {loss.item()} (flow loss {flow_loss.item()}) at step {step}")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if pc.grad_clip > 0:
@@ -158,11 +166,13 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
                 update_ema(ema, policy, pc.ema_decay)
             step += 1
             batch_in_epoch = i + 1
-            losses.append(loss.item())
+            losses.append(flow_loss.item())
             bar.update(1)
-            bar.set_postfix(loss=f"{loss.item():.2f}", per_entry=f"{loss.item() / (cfg.model.horizon * ACTION_DIM):.4f}", epoch=epoch)
+            extra = {} if goal_term is None else {"goal": f"{goal_term.item():.2f}"}
+            bar.set_postfix(loss=f"{losses[-1]:.2f}", per_entry=f"{losses[-1] / (cfg.model.horizon * ACTION_DIM):.4f}", **extra, epoch=epoch)
             if pc.log_every and step % pc.log_every == 0 and not progress:
-                log(f"step {step} epoch {epoch} loss {loss.item():.3f} ({(time.perf_counter() - t0) / len(losses):.3f} s/step)")
+                goal = "" if goal_term is None else f" goal {goal_term.item():.3f}"
+                log(f"step {step} epoch {epoch} loss {losses[-1]:.3f}{goal} ({(time.perf_counter() - t0) / len(losses):.3f} s/step)")
             if pc.ckpt_every and step % pc.ckpt_every == 0:
                 checkpoint()
             if eval_hook is not None and pc.eval_every and step % pc.eval_every == 0:

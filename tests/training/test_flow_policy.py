@@ -27,7 +27,7 @@ def test_flow_loss_matches_formula_on_hand_built_batch():
         want = ((v - (a1[b] - a0[b])) ** 2).sum()
         torch.testing.assert_close(got[b], want, rtol=1e-5, atol=1e-4)
     # a field that is exactly a_1 - a_0 gives zero loss: the target is the straight-line velocity
-    p.velocity = lambda f, a, tt: (a1 - a0)  # type: ignore[method-assign]
+    p.predict = lambda f, a, tt: (a1 - a0, a)  # type: ignore[method-assign]
     assert p.flow_loss(feat, a1, a0, t).abs().max() == 0
 
 

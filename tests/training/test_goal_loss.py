@@ -1,0 +1,102 @@
+"""The torch FK (training/models/kinematics.py) against the numpy chain and pinocchio, and the
+goal-point loss (training/goal_loss.py): zero where the chunk ends on the target, differentiable,
+the same in both policy frames, and wired into pretraining."""
+
+import numpy as np
+import pytest
+import torch
+
+from planner.robot import kinematics as K
+from planner.robot.model import load_robot
+from training.configs import ModelConfig
+from training.goal_loss import GoalPointLoss
+from training.models.flow_policy import FlowPolicy
+from training.models.kinematics import TorchChain
+from training.pretrain import pretrain
+
+from tests.training.conftest import SyntheticSource, make_batch, tiny_config
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot()
+
+
+def _configs(robot, n, seed=0):
+    rng = np.random.default_rng(seed)
+    base = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(-np.pi, np.pi, n)])
+    arm = rng.uniform(robot.arm_lower, robot.arm_upper, (n, 6))
+    return np.concatenate([base, arm], axis=1)
+
+
+def test_goal_points_match_pinocchio_and_the_numpy_chain(robot):
+    from planner.robot.check import pinocchio_reference
+
+    q = _configs(robot, 200)
+    got = TorchChain(robot).goal_points(torch.tensor(q)).numpy()
+    np.testing.assert_allclose(got, pinocchio_reference(robot, q)["goal_points"], atol=1e-9)
+    np.testing.assert_allclose(got, K.goal_points(robot, q), atol=1e-10)
+    # not vacuous: one joint moved by 1 mrad moves the points measurably
+    q[:, 5] += 1e-3
+    assert np.abs(TorchChain(robot).goal_points(torch.tensor(q)).numpy() - got).max() > 1e-5
+
+
+def test_fk_is_differentiable(robot):
+    chain = TorchChain(robot)
+    q = torch.tensor(_configs(robot, 3, seed=2), requires_grad=True)
+    assert torch.autograd.gradcheck(lambda x: chain.goal_points(x), (q,), eps=1e-6, atol=1e-5)
+
+
+def _policy_and_chunk(robot, frame, normalization, B=6):
+    """A policy with per-sample statistics and a batch whose goal sits exactly where its chunk's
+    last waypoint puts the gripper."""
+    cfg = ModelConfig(stage_points=(32, 8), stage_dims=(16, 32), sampling="grid", stage_voxel_m=(0.3, 0.8), knn_k=8,
+                      width=32, heads=2, flow_layers=1, critic_layers=1, steer_layers=1, action_frame=frame,
+                      normalization=normalization)  # fmt: skip
+    batch = make_batch(B, seed=4)
+    local = batch["action_local"].clone()
+    local[:, 1:, 3:] = torch.tensor(_configs(robot, B, seed=5)[:, 3:], dtype=torch.float32)[:, None]
+    batch["action_local"] = local
+    pts = TorchChain(robot, torch.float32).goal_points(local[:, -1])
+    batch["obs_goal"] = torch.cat([batch["obs_goal"][:, :7], pts.reshape(B, -1)], dim=-1)
+    H = local.shape[1]
+    shape = (H, 9) if normalization == "waypoint" else (9,)
+    policy = FlowPolicy(cfg, torch.full(shape, 0.1), torch.full(shape, 0.7))
+    return policy, batch
+
+
+@pytest.mark.parametrize("frame,normalization", [("start", "channel"), ("goal", "waypoint")])
+def test_loss_is_zero_on_target_and_grows_with_the_miss(robot, frame, normalization):
+    policy, batch = _policy_and_chunk(robot, frame, normalization)
+    loss = GoalPointLoss(robot)
+    a1 = policy.target(batch)
+    t = torch.ones(a1.shape[0])
+    on_target = loss(policy, a1, batch["obs_goal"], t)
+    assert float(on_target.max()) < 1e-6
+    # 4 cm along x at the last waypoint: exactly one tolerance unit, squared
+    moved = batch["action_local"].clone()
+    moved[:, -1, 0] += 0.04
+    a1_moved = policy.normalize(policy.to_frame(moved, batch["obs_goal"]))
+    np.testing.assert_allclose(loss(policy, a1_moved, batch["obs_goal"], t).numpy(), 1.0, rtol=1e-3)
+    # the flow time weights it
+    np.testing.assert_allclose(loss(policy, a1_moved, batch["obs_goal"], 0.5 * t).numpy(), 0.5, rtol=1e-3)
+    # gradients reach the predicted chunk's last waypoint only
+    a1_moved.requires_grad_(True)
+    loss(policy, a1_moved, batch["obs_goal"], t).sum().backward()
+    g = a1_moved.grad
+    assert float(g[:, -1].abs().sum()) > 0 and float(g[:, :-1].abs().sum()) == 0.0
+
+
+def test_pretrain_with_the_goal_loss_trains_and_logs_the_flow_loss(tmp_path):
+    cfg = tiny_config(max_steps=6, goal_loss_weight=1.0)
+    torch.manual_seed(0)  # the same initial network for both runs
+    out = pretrain(cfg, SyntheticSource(n_batches=2), tmp_path, action_stats=(np.zeros(9), np.ones(9)), progress=False,
+                   log=lambda s: None)  # fmt: skip
+    assert out["step"] == 6 and all(np.isfinite(out["losses"]))
+    # the same seed without the goal term logs a different flow loss history only through the
+    # parameters (its first step's flow loss is identical: the goal term enters after the forward pass)
+    torch.manual_seed(0)
+    ref = pretrain(tiny_config(max_steps=6), SyntheticSource(n_batches=2), tmp_path / "ref",
+                   action_stats=(np.zeros(9), np.ones(9)), progress=False, log=lambda s: None)  # fmt: skip
+    assert out["losses"][0] == pytest.approx(ref["losses"][0], rel=1e-6)
+    assert out["losses"][1:] != ref["losses"][1:]
