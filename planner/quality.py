@@ -192,6 +192,14 @@ def base_violations(robot: RobotModel, q: np.ndarray, min_segment_m: float = MIN
     return kmax, smax
 
 
+def sideways_m(q: np.ndarray) -> float:
+    """Total sideways motion of the base along ``q`` [H, 9] (m): the sum over segments of the
+    displacement across the mid-segment heading, the numerator of eq. slip_reward. A
+    differential-drive base cannot do it; a tracker turns it into swerves (expert chunks: ~2 mm)."""
+    dx, dy, mid, _ = C.base_deltas(q[:, 0], q[:, 1], q[:, 2])
+    return float(np.abs(dx * np.sin(mid) - dy * np.cos(mid)).sum())
+
+
 def self_collision(checker: Checker, q: np.ndarray) -> bool:
     """Exact hull-vs-hull check of the robot file's self-collision pairs at every waypoint."""
     import fcl

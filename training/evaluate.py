@@ -44,7 +44,8 @@ EXEC_COLUMNS = [("track_pos_mean_m", "Track pos. mean (m)"), ("track_pos_max_m",
                 ("track_joint_mean_rad", "Track joint mean (rad)"), ("track_joint_max_rad", "Track joint max (rad)"),
                 ("duration_s", "Exec. time (s)"), ("ref_joint_violation", "Planned joint viol. (%)"),
                 ("reward", "Exec. reward"), ("controller_cpu_s", "Controller CPU (s)"),
-                ("ee_pos_error_m", "Final EE error, median (m)"), ("step_std_m", "Planned step std (m)")]
+                ("ee_pos_error_m", "Final EE error, median (m)"), ("step_std_m", "Planned step std (m)"),
+                ("sideways_m", "Planned sideways (m)")]
 RATES = ("success", "collision", "joint_violation", "ref_joint_violation")
 
 
@@ -234,7 +235,7 @@ def _cell(key: str, v) -> str:
         return f"{v:.3g}"
     if key == "duration_s":
         return f"{v:.1f}"
-    return f"{v:.3f}" if key.startswith("track") or key.endswith("_s") or key in ("ee_pos_error_m", "step_std_m") else f"{v:.2f}"
+    return f"{v:.3f}" if key.startswith("track") or key.endswith("_s") or key in ("ee_pos_error_m", "step_std_m", "sideways_m") else f"{v:.2f}"
 
 
 def results_table(results: list[dict[str, Any]], splits: tuple[str, ...], columns=COLUMNS, time_col: bool = True) -> str:

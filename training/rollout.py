@@ -177,6 +177,8 @@ def aggregate(results: list[RolloutResult]) -> dict[str, Any]:
     """Per-split figures: Table 1's rates (%) and means, plus tracking, duration, reward, failures."""
     if not results:
         raise TrainingError("the evaluation split gave no tasks")
+    from planner.quality import sideways_m
+
     m = [r.metrics for r in results]
     mean = lambda xs: float(np.mean(xs))  # noqa: E731
     fails = Counter(f for r in results for f in r.failures)
@@ -199,6 +201,8 @@ def aggregate(results: list[RolloutResult]) -> dict[str, Any]:
         "ee_pos_error_m": float(np.median([x.ee_pos_error_m for x in m])),
         # waypoint jitter: std of the base step along the first planned chunk (arc-length data: ~0)
         "step_std_m": mean([float(np.linalg.norm(np.diff(r.planned[0][:, :2], axis=0), axis=1).std()) for r in results]),
+        # sideways motion the first planned chunk asks of the base (expert chunks: ~2 mm)
+        "sideways_m": mean([sideways_m(r.planned[0]) for r in results]),
         "failures": dict(sorted(fails.items())),
         "success_ci95": wilson_interval(sum(r.success for r in results), len(results)),
     }

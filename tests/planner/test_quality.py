@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.quality import Checker, evaluate_trajectory, path_lengths
+from planner.quality import Checker, evaluate_trajectory, path_lengths, sideways_m
 from planner.robot import kinematics as K
 
 TRAVEL_ARM = [0.0, 0.6, -0.9, 0.3, 0.0, 0.0]
@@ -134,3 +134,19 @@ def test_a_kappa_max_turn_with_long_steps_is_smooth_but_an_arm_jump_is_not(robot
     assert smoothness(robot, straight)[1] == 0.0
     straight[6:, 3] += 1.0  # the arm's base joint swings 1 rad within one step
     assert smoothness(robot, straight)[1] >= KINK_RATIO
+
+
+def test_sideways_motion_is_zero_along_the_heading_and_the_slide_across_it():
+    s = np.linspace(0, 2, 21)
+    q = np.zeros((21, 9))
+    q[:, 0] = s  # driving forward along x, heading 0
+    assert sideways_m(q) == pytest.approx(0.0, abs=1e-12)
+    q[:, 2] = math.pi  # reversing along the same line: still no sideways motion
+    assert sideways_m(q) == pytest.approx(0.0, abs=1e-12)
+    q[:, 2] = math.pi / 2  # the same displacements across the heading: all of it is sideways
+    assert sideways_m(q) == pytest.approx(2.0, rel=1e-9)
+    # an arc of the unicycle (heading along the tangent at mid-segment) has none
+    phi = np.linspace(0, 1.0, 30)
+    arc = np.zeros((30, 9))
+    arc[:, 0], arc[:, 1], arc[:, 2] = np.sin(phi), 1 - np.cos(phi), phi
+    assert sideways_m(arc) < 1e-12
