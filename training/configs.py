@@ -24,7 +24,6 @@ from planner.robot.model import DOF as ACTION_DIM  # d = d_w: x, y, theta + the 
 PREDICTIONS = ("data", "velocity")  # ModelConfig.prediction
 FRAMES = ("start", "goal")  # ModelConfig.action_frame (training/models/goal_frame.py)
 NORMALIZATIONS = ("waypoint", "channel")  # ModelConfig.normalization
-HEADINGS = ("free", "path")  # ModelConfig.base_heading
 
 
 @dataclass
@@ -56,16 +55,6 @@ class ModelConfig:
     # each of the H x 9 entries): per waypoint, the end of a goal-frame chunk (spread ~0.2 m) is not
     # drowned in the loss by its start (spread ~3 m).
     normalization: str = "channel"
-    # 0: the head's chunk is used as is. K > 0: the predicted clean chunk is projected onto the first
-    # K orthonormal polynomials over the H waypoints (in the policy frame's units), so every sampled
-    # chunk is smooth by construction; the dataset's arc-length-resampled chunks lie in that span to
-    # 0.7 mm median end-effector error at K = 12 (training/models/smooth_basis.py). Needs prediction "data".
-    action_basis: int = 0
-    # "free": the heading channel is predicted like any other. "path": every waypoint's heading is the
-    # direction of the predicted base path there (forward or reversed, whichever is nearer the predicted
-    # heading), so a chunk never asks the differential-drive base to move sideways
-    # (training/models/smooth_basis.py). Needs prediction "data".
-    base_heading: str = "free"
     # the dataset's dims (manifest ``dims``), set by ``training pretrain`` from the dataset and
     # kept in every checkpoint's config: H waypoints per chunk, G gripper goal points
     horizon: int = 50
@@ -83,14 +72,6 @@ class ModelConfig:
             raise ConfigError(f"model.action_frame must be one of {FRAMES}, got {self.action_frame!r}")
         if self.normalization not in NORMALIZATIONS:
             raise ConfigError(f"model.normalization must be one of {NORMALIZATIONS}, got {self.normalization!r}")
-        if self.action_basis and not 2 <= self.action_basis <= self.horizon:
-            raise ConfigError(f"model.action_basis must be 0 (off) or in [2, horizon {self.horizon}], got {self.action_basis}")
-        if self.base_heading not in HEADINGS:
-            raise ConfigError(f"model.base_heading must be one of {HEADINGS}, got {self.base_heading!r}")
-        if self.base_heading == "path" and self.prediction != "data":
-            raise ConfigError("model.base_heading = 'path' shapes the predicted clean chunk: it needs model.prediction = 'data'")
-        if self.action_basis and self.prediction != "data":
-            raise ConfigError("model.action_basis projects the predicted clean chunk: it needs model.prediction = 'data'")
         if self.horizon < 3 or self.goal_points < 3:
             raise ConfigError(f"model: horizon {self.horizon} and goal_points {self.goal_points} must be >= 3")
         if len(self.stage_points) != len(self.stage_dims):
@@ -133,6 +114,9 @@ class PretrainConfig:
     # > 0 adds the goal-point loss (training.goal_loss; paper: L_FM alone, 0): the predicted chunk's
     # end-effector miss at its last waypoint, in success-tolerance units, times the flow time
     goal_loss_weight: float = 0.0
+    # > 0 adds the sideways loss (training.goal_loss.sideways_loss; paper: 0): base motion across the
+    # predicted heading, which a differential-drive base cannot do
+    sideways_loss_weight: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -142,8 +126,9 @@ class PretrainConfig:
             raise ConfigError("pretrain.lr_schedule = 'cosine' needs pretrain.max_steps > 0 (the length it decays over)")
         if self.max_minutes < 0:
             raise ConfigError(f"pretrain.max_minutes must be >= 0, got {self.max_minutes}")
-        if not self.goal_loss_weight >= 0:
-            raise ConfigError(f"pretrain.goal_loss_weight must be >= 0, got {self.goal_loss_weight}")
+        if not (self.goal_loss_weight >= 0 and self.sideways_loss_weight >= 0):
+            raise ConfigError(f"pretrain.goal_loss_weight {self.goal_loss_weight} and sideways_loss_weight "
+                              f"{self.sideways_loss_weight} must be >= 0")
         if self.warmup_steps < 0 or not 0.0 <= self.min_lr_ratio <= 1.0 or not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"pretrain: warmup_steps {self.warmup_steps} must be >= 0, min_lr_ratio {self.min_lr_ratio} "
                               f"in [0, 1], ema_decay {self.ema_decay} in [0, 1)")

@@ -25,6 +25,24 @@ from planner.robot.model import RobotModel
 from training.models.kinematics import TorchChain
 
 
+def sideways_loss(policy, a1_hat: torch.Tensor, obs_goal: torch.Tensor, t: torch.Tensor,
+                  tolerance_m: float = POS_TOL_M) -> torch.Tensor:  # fmt: skip
+    """L_side [B] = t * sum_k lat_k^2 / tol^2: the sideways displacement of every base segment of the
+    predicted clean chunk across its mid-segment heading, the numerator of eq. slip_reward (the same
+    quantity as ``planner.quality.sideways_m``; the expert's chunks have ~2 mm in all).
+
+    Why: the goal-point loss makes a chunk end on the target, but nothing ties a waypoint's
+    predicted heading to the direction its base positions move; free headings asked the base to
+    slide ~2 m sideways per chunk, which the tracker turns into swerves and collisions
+    (BENCHMARKS.md, "Training that fits"). Zero on the data, so it biases nothing the data says.
+    """
+    c = policy.to_local(a1_hat, obs_goal.to(a1_hat.device)).float()
+    d = c[:, 1:, :2] - c[:, :-1, :2]
+    mid = (c[:, 1:, 2] + c[:, :-1, 2]) / 2
+    lat = d[..., 0] * torch.sin(mid) - d[..., 1] * torch.cos(mid)
+    return t.float() * lat.square().sum(dim=-1) / tolerance_m**2
+
+
 class GoalPointLoss:
     """Per-sample goal-point miss of predicted chunks, differentiable through the policy's frame."""
 

@@ -24,7 +24,7 @@ from tqdm import tqdm
 from training.checkpoint import config_of, flow_policy_from, load_checkpoint, save_checkpoint
 from training.configs import ACTION_DIM, TrainingConfig
 from training.errors import TrainingError
-from training.goal_loss import GoalPointLoss
+from training.goal_loss import GoalPointLoss, sideways_loss
 from training.models.flow_policy import FlowPolicy, logit_normal_time
 from training.models.point_transformer import NeighbourCache
 from training.runtime import Runtime
@@ -149,10 +149,13 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             with rt.autocast():
                 flow, a1_hat = policy.flow_terms(policy.encode(batch), a1, a0, t)
             loss = flow_loss = flow.float().mean()  # the flow loss alone is what is logged (comparable to val_loss)
-            goal_term = None
+            goal_term = side_term = None
             if goal_loss is not None:  # in float32, outside autocast: FK is a chain of small matmuls
                 goal_term = goal_loss(policy, a1_hat.float(), batch["obs_goal"], t).mean()
                 loss = loss + pc.goal_loss_weight * goal_term
+            if pc.sideways_loss_weight > 0:
+                side_term = sideways_loss(policy, a1_hat.float(), batch["obs_goal"], t).mean()
+                loss = loss + pc.sideways_loss_weight * side_term
             if not math.isfinite(loss.item()):
                 raise FloatingPointError(f"training loss is {loss.item()} (flow loss {flow_loss.item()}) at step {step}")
             opt.zero_grad(set_to_none=True)
@@ -168,11 +171,11 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             batch_in_epoch = i + 1
             losses.append(flow_loss.item())
             bar.update(1)
-            extra = {} if goal_term is None else {"goal": f"{goal_term.item():.2f}"}
+            extra = {k: f"{v.item():.2f}" for k, v in (("goal", goal_term), ("sideways", side_term)) if v is not None}
             bar.set_postfix(loss=f"{losses[-1]:.2f}", per_entry=f"{losses[-1] / (cfg.model.horizon * ACTION_DIM):.4f}", **extra, epoch=epoch)
             if pc.log_every and step % pc.log_every == 0 and not progress:
-                goal = "" if goal_term is None else f" goal {goal_term.item():.3f}"
-                log(f"step {step} epoch {epoch} loss {losses[-1]:.3f}{goal} ({(time.perf_counter() - t0) / len(losses):.3f} s/step)")
+                terms = "".join(f" {k} {v}" for k, v in extra.items())
+                log(f"step {step} epoch {epoch} loss {losses[-1]:.3f}{terms} ({(time.perf_counter() - t0) / len(losses):.3f} s/step)")
             if pc.ckpt_every and step % pc.ckpt_every == 0:
                 checkpoint()
             if eval_hook is not None and pc.eval_every and step % pc.eval_every == 0:

@@ -136,4 +136,3 @@ def test_per_waypoint_heading_spread_is_angular():
     np.testing.assert_allclose(std[:-1, 2], a[:, :-1, 2].numpy().std(0), rtol=0.05)  # concentrated: the two agree
     _, std_c = streaming_stats(batches, "start", "channel")
     np.testing.assert_allclose(std_c, a.reshape(-1, 9).numpy().std(0), rtol=1e-9)  # per channel: linear
-

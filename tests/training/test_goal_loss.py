@@ -100,3 +100,27 @@ def test_pretrain_with_the_goal_loss_trains_and_logs_the_flow_loss(tmp_path):
                    action_stats=(np.zeros(9), np.ones(9)), progress=False, log=lambda s: None)  # fmt: skip
     assert out["losses"][0] == pytest.approx(ref["losses"][0], rel=1e-6)
     assert out["losses"][1:] != ref["losses"][1:]
+
+
+@pytest.mark.parametrize("frame,normalization", [("start", "channel"), ("goal", "waypoint")])
+def test_sideways_loss_is_zero_along_the_heading_and_counts_slides_in_tolerance_units(robot, frame, normalization):
+    from planner.quality import sideways_m
+    from training.goal_loss import sideways_loss
+
+    policy, batch = _policy_and_chunk(robot, frame, normalization)
+    B = batch["action_local"].shape[0]
+    phi = torch.linspace(0, 1.2, 50)
+    arc = torch.zeros(B, 50, 9)
+    arc[..., 0], arc[..., 1], arc[..., 2] = 2 * torch.sin(phi), 2 * (1 - torch.cos(phi)), phi  # a unicycle arc
+    arc[..., 3:] = batch["action_local"][:, :1, 3:]
+    t = torch.ones(B)
+    a1 = policy.normalize(policy.to_frame(arc, batch["obs_goal"]))
+    assert float(sideways_loss(policy, a1, batch["obs_goal"], t).max()) < 1e-6
+    slid = arc.clone()
+    slid[:, 30:, 1] -= 0.04 * torch.cos(phi[29])  # one segment slides 4 cm across its heading
+    slid[:, 30:, 0] += 0.04 * torch.sin(phi[29])
+    a1 = policy.normalize(policy.to_frame(slid, batch["obs_goal"]))
+    got = sideways_loss(policy, a1, batch["obs_goal"], t)
+    np.testing.assert_allclose(got.numpy(), 1.0, rtol=2e-2)  # (4 cm / tol)^2
+    # the same quantity as the evaluation's "Planned sideways (m)", summed there as |lat|
+    assert sideways_m(slid[0].double().numpy()) == pytest.approx(0.04, rel=2e-2)

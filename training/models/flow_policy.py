@@ -24,12 +24,6 @@ coordinate the network sees and emits is in a planar frame at the target
 instead of a rotation of the whole task. ``target``, ``anchor`` and
 ``to_local`` convert at the boundary, so callers hand in and get back start-frame chunks.
 
-With ``model.action_basis = K`` the predicted clean chunk is projected onto K smooth polynomials
-over the waypoints (``training.models.smooth_basis``) before it becomes the velocity, so the last
-Euler step lands on a smooth chunk. With ``model.base_heading = "path"`` each waypoint's heading
-is then set to the direction of the predicted base path, so no chunk asks the differential-drive
-base to slide sideways (free headings slid 1.9 m per chunk, median, on the issue-20 dataset).
-
 Sampling (``decode``) is explicit Euler with uniform steps (20 by default) from a_0 = w. The
 observation is encoded once and reused by every step. Row 0 is anchored to the current
 configuration: after each step it is set to the rectified-flow path of a known row,
@@ -46,7 +40,6 @@ from training.configs import ACTION_DIM, ModelConfig
 from training.models.goal_frame import START_FEATURES, GoalFrame
 from training.models.layers import MLP, Block, sinusoidal_embedding
 from training.models.point_transformer import NeighbourCache, ObservationEncoder, ObsFeatures
-from training.models.smooth_basis import heading_from_path, polynomial_projector, project
 
 STD_FLOOR = 1e-3  # per-channel std floor, so a (near) constant channel cannot blow up to 1e6
 #: Smallest 1 - t in the data-prediction velocity (a_1_hat - a_t) / (1 - t): the last Euler step
@@ -93,10 +86,6 @@ class FlowPolicy(nn.Module):
         self.prediction = cfg.prediction
         self.action_frame = cfg.action_frame
         self.neighbour_cache: NeighbourCache | None = None  # not a module state: never saved
-        # [H, H] projector of the predicted chunk (model.action_basis), or None; derived from the config, not saved
-        P = polynomial_projector(cfg.horizon, cfg.action_basis) if cfg.action_basis else None
-        self.register_buffer("basis", P, persistent=False)
-        self.heading_from_path = cfg.base_heading == "path"
         self.chunk_head = None
         if cfg.chunk_head:  # zero-initialised last layer: training starts from the per-token head alone
             self.chunk_head = MLP((D, 4 * D, self.horizon * ACTION_DIM))
@@ -169,13 +158,6 @@ class FlowPolicy(nn.Module):
         out = self.head(self.ln_out(x))
         if self.chunk_head is not None:
             out = out + self.chunk_head(c).view(-1, self.horizon, ACTION_DIM)
-        if self.basis is not None or self.heading_from_path:  # in the policy frame's physical units
-            chunk = self.unnormalize(out)
-            if self.basis is not None:  # smooth by construction
-                chunk = project(self.basis, chunk)
-            if self.heading_from_path:  # no sideways motion of the base
-                chunk = heading_from_path(chunk)
-            out = self.normalize(chunk)
         one_minus_t = (1.0 - t)[:, None, None]
         if self.prediction == "velocity":
             return out, a_t + one_minus_t * out
