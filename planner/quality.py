@@ -192,6 +192,16 @@ def base_violations(robot: RobotModel, q: np.ndarray, min_segment_m: float = MIN
     return kmax, smax
 
 
+def path_collides(checker: Checker, q: np.ndarray, params: LabelParams | None = None) -> bool:
+    """Whether the robot sweeping ``q`` [H, 9] (world frame) hits the scene, at the dense step of
+    the success rule; stops at the first contact (no distance). The evaluation applies it to the
+    planned chunk, to tell a plan that collides from an execution that does."""
+    lp = params or LabelParams.for_robot(checker.robot)
+    q = np.asarray(q, dtype=float).reshape(-1, 9).copy()
+    q[:, 2] = np.unwrap(q[:, 2])
+    return not checker.world.check_motion(checker.rcm, q, max_step=lp.dense_step_m, compute_distance=False).collision_free
+
+
 def sideways_m(q: np.ndarray) -> float:
     """Total sideways motion of the base along ``q`` [H, 9] (m): the sum over segments of the
     displacement across the mid-segment heading, the numerator of eq. slip_reward. A

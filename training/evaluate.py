@@ -43,10 +43,11 @@ COLUMNS = [("success", "Succ. (%)"), ("collision", "Coll. (%)"), ("joint_violati
 EXEC_COLUMNS = [("track_pos_mean_m", "Track pos. mean (m)"), ("track_pos_max_m", "Track pos. max (m)"),
                 ("track_joint_mean_rad", "Track joint mean (rad)"), ("track_joint_max_rad", "Track joint max (rad)"),
                 ("duration_s", "Exec. time (s)"), ("ref_joint_violation", "Planned joint viol. (%)"),
+                ("planned_collision", "Planned coll. (%)"),
                 ("reward", "Exec. reward"), ("controller_cpu_s", "Controller CPU (s)"),
                 ("ee_pos_error_m", "Final EE error, median (m)"), ("step_std_m", "Planned step std (m)"),
                 ("sideways_m", "Planned sideways (m)")]
-RATES = ("success", "collision", "joint_violation", "ref_joint_violation")
+RATES = ("success", "collision", "joint_violation", "ref_joint_violation", "planned_collision")
 
 
 @dataclass

@@ -57,6 +57,7 @@ class RolloutResult:
     reward: float
     scene_id: str = ""
     episode_id: str = ""
+    planned_collision: bool = False  # the first planned chunk itself hits the scene
 
 
 def failure_reasons(m) -> list[str]:
@@ -129,7 +130,7 @@ class RolloutRunner:
     # ------------------------------------------------------------------ one rollout
     def run(self, sid: str, chunk_world: np.ndarray, target_T: np.ndarray, goal_points: np.ndarray,
             replan: Replanner | None = None, seed: int = 0) -> RolloutResult:
-        from planner.quality import evaluate_trajectory
+        from planner.quality import evaluate_trajectory, path_collides
 
         sc, checker = self.scene(sid)
         lim = self.tracker.limits
@@ -156,7 +157,8 @@ class RolloutRunner:
         smooth, reward = self._chunk_scale(sc, q_all, goal_points)
         tracking = {k: float(max(t[k] for t in tracks) if "_max_" in k else np.mean([t[k] for t in tracks])) for k in tracks[0]}
         return RolloutResult(bool(m.success), failure_reasons(m), m, q_all, planned, tracking,
-                             float((len(q_all) - 1) * self.tracker.mpc.dt), cpu, ref_jl, smooth, reward, sid)
+                             float((len(q_all) - 1) * self.tracker.mpc.dt), cpu, ref_jl, smooth, reward, sid,
+                             planned_collision=path_collides(checker, planned[0]))
 
     def _chunk_scale(self, sc, q_exec: np.ndarray, goal_points: np.ndarray) -> tuple[float, float]:
         """(smoothness, normalized reward) of the execution resampled to H waypoints."""
@@ -191,6 +193,7 @@ def aggregate(results: list[RolloutResult]) -> dict[str, Any]:
         "base_m": mean([x.base_path_length_m for x in m]),
         "arm_rad": mean([x.arm_path_length_rad for x in m]),
         "ref_joint_violation": 100 * mean([r.ref_joint_violation for r in results]),
+        "planned_collision": 100 * mean([r.planned_collision for r in results]),
         "track_pos_mean_m": mean([r.tracking["track_pos_mean_m"] for r in results]),
         "track_pos_max_m": float(max(r.tracking["track_pos_max_m"] for r in results)),
         "track_joint_mean_rad": mean([r.tracking["track_joint_mean_rad"] for r in results]),

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from planner.quality import Checker, evaluate_trajectory, path_lengths, sideways_m
+from planner.quality import Checker, evaluate_trajectory, path_collides, path_lengths, sideways_m
 from planner.robot import kinematics as K
 
 TRAVEL_ARM = [0.0, 0.6, -0.9, 0.3, 0.0, 0.0]
@@ -67,6 +67,10 @@ def test_driving_into_an_obstacle_is_a_collision(setup):
     gp, T = _target_at_end(robot, q[-1])
     m = evaluate_trajectory(robot, scene.collision_world(), q, gp, T, checker)
     assert m.in_collision and "collision" in m.defects and not m.success and m.min_clearance_m == 0.0
+    # the planned-path check agrees, and passes the free drive
+    assert path_collides(checker, q)
+    free = _free_start(robot, scene, checker)
+    assert not path_collides(checker, np.linspace(free[0], free[1], 20))
 
 
 def test_sideways_slide_in_place_turn_and_joint_limit_are_dynamic_violations(setup):
