@@ -25,6 +25,8 @@ def _config(tmp_path):
 batch_size = 8
 max_steps = 4
 lr = 1e-3
+goal_loss_weight = 1.0
+sideways_loss_weight = 1.0
 [posttrain]
 batch_size = 8
 total_updates = 3
@@ -82,6 +84,13 @@ def test_pretrain_then_posttrain_through_the_loader(tiny_ds, tmp_path, capsys):
     assert main(["posttrain", str(tiny_ds), "--flow", str(tmp_path / "flow.pt"), "--method", "rlmm_flow", "iql",
                  "--out", str(tmp_path), "--config", cfg, "--no-progress"]) == 0
     assert (tmp_path / "rlmm_flow.pt").is_file() and (tmp_path / "eval_curves.png").is_file()
+    # the sampled-chunk diagnostic the issue-20 probes report ("planned EE")
+    from benchmarks.diag_sampled_chunks import main as diag
+
+    capsys.readouterr()
+    assert diag([str(tmp_path / "flow.pt"), str(tiny_ds), "--splits", "il", "seen"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert [line.split(" ")[0] for line in out] == ["il", "seen"] and all("sampled: final EE median" in line for line in out)
 
 
 def test_configs_load_by_name_from_any_directory(tmp_path, monkeypatch, capsys):
