@@ -111,12 +111,15 @@ class PretrainConfig:
     min_lr_ratio: float = 0.01
     ema_decay: float = 0.0  # > 0: the checkpoint's policy is an exponential moving average of the weights
     max_minutes: float = 0.0  # > 0: stop after this much wall time; the cosine decays over whichever ends first
-    # > 0 adds the goal-point loss (training.goal_loss; paper: L_FM alone, 0): the predicted chunk's
+    # > 0 adds the goal-point loss (training.task_losses; paper: L_FM alone, 0): the predicted chunk's
     # end-effector miss at its last waypoint, in success-tolerance units, times the flow time
     goal_loss_weight: float = 0.0
-    # > 0 adds the sideways loss (training.goal_loss.sideways_loss; paper: 0): base motion across the
+    # > 0 adds the sideways loss (training.task_losses.sideways_loss; paper: 0): base motion across the
     # predicted heading, which a differential-drive base cannot do
     sideways_loss_weight: float = 0.0
+    # > 0 adds the collision loss (training.task_losses.CollisionLoss; paper: 0): the robot's collision
+    # spheres along the predicted chunk against the scene's ESDF, with the planner's penalty
+    collision_loss_weight: float = 0.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -126,9 +129,9 @@ class PretrainConfig:
             raise ConfigError("pretrain.lr_schedule = 'cosine' needs pretrain.max_steps > 0 (the length it decays over)")
         if self.max_minutes < 0:
             raise ConfigError(f"pretrain.max_minutes must be >= 0, got {self.max_minutes}")
-        if not (self.goal_loss_weight >= 0 and self.sideways_loss_weight >= 0):
-            raise ConfigError(f"pretrain.goal_loss_weight {self.goal_loss_weight} and sideways_loss_weight "
-                              f"{self.sideways_loss_weight} must be >= 0")
+        if not (self.goal_loss_weight >= 0 and self.sideways_loss_weight >= 0 and self.collision_loss_weight >= 0):
+            raise ConfigError(f"pretrain: goal_loss_weight {self.goal_loss_weight}, sideways_loss_weight "
+                              f"{self.sideways_loss_weight} and collision_loss_weight {self.collision_loss_weight} must be >= 0")
         if self.warmup_steps < 0 or not 0.0 <= self.min_lr_ratio <= 1.0 or not 0.0 <= self.ema_decay < 1.0:
             raise ConfigError(f"pretrain: warmup_steps {self.warmup_steps} must be >= 0, min_lr_ratio {self.min_lr_ratio} "
                               f"in [0, 1], ema_decay {self.ema_decay} in [0, 1)")

@@ -3,7 +3,7 @@
 The loop, top to bottom: build (or resume) the policy and Adam; for each epoch, for each batch:
 encode the observation, normalise the expert chunk a_1 = action_local, draw a_0 ~ N(0, I) and
 t = sigmoid(z), z ~ N(-1.2, 1.2^2), minimise ||v(a_t, t, s) - (a_1 - a_0)||^2 (plus, with
-``pretrain.goal_loss_weight > 0``, the goal-point loss of ``training.goal_loss``); log; checkpoint.
+``pretrain.goal_loss_weight > 0``, the goal-point loss of ``training.task_losses``); log; checkpoint.
 Checkpoints carry the config, the action statistics (as the policy's buffers), the optimizer and
 the (epoch, batch-in-epoch, step) position, so ``resume=True`` continues exactly where it left off.
 """
@@ -24,7 +24,7 @@ from tqdm import tqdm
 from training.checkpoint import config_of, flow_policy_from, load_checkpoint, save_checkpoint
 from training.configs import ACTION_DIM, TrainingConfig
 from training.errors import TrainingError
-from training.goal_loss import GoalPointLoss, sideways_loss
+from training.task_losses import CollisionLoss, GoalPointLoss, sideways_loss
 from training.models.flow_policy import FlowPolicy, logit_normal_time
 from training.models.point_transformer import NeighbourCache
 from training.runtime import Runtime
@@ -59,7 +59,7 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
              action_stats: tuple[np.ndarray, np.ndarray] | None = None, stats_source: str = "given",
              resume: bool = False, meta: dict[str, Any] | None = None, progress: bool = True,
              log: Callable[[str], None] = print, eval_hook: EvalHook | None = None,
-             runtime: Runtime | None = None) -> dict[str, Any]:
+             runtime: Runtime | None = None, scene_dir: str | Path | None = None) -> dict[str, Any]:
     """Train the flow policy; returns ``{"checkpoint", "step", "losses", "curve"}`` (losses per step).
 
     With ``pretrain.eval_every > 0`` and an ``eval_hook``, every ``eval_every`` steps the hook's
@@ -68,7 +68,8 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
     keeps the checkpoint with the best success (ties: the lower validation loss).
 
     ``runtime`` (default: ``cfg.runtime`` resolved) puts the policy on its device; batches are
-    moved there as they arrive. ``action_stats`` (mean [9], std [9]) must be given for a fresh
+    moved there as they arrive. ``scene_dir`` (the dataset's scene store) is needed by
+    ``pretrain.collision_loss_weight > 0``. ``action_stats`` (mean [9], std [9]) must be given for a fresh
     run; on resume they come from the checkpoint (and the checkpoint's config replaces ``cfg``,
     like nanoGPT's resume).
     """
@@ -134,6 +135,11 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
         log(f"step {step}: " + ", ".join(f"{k} {v:.4g}" for k, v in {"success": success, **figs}.items()))
 
     goal_loss = GoalPointLoss() if pc.goal_loss_weight > 0 else None
+    collision_loss = None
+    if pc.collision_loss_weight > 0:
+        if scene_dir is None:
+            raise TrainingError("pretrain.collision_loss_weight > 0 needs the dataset's scene store (scene_dir)")
+        collision_loss = CollisionLoss(scene_dir)
     losses: list[float] = []
     bar = tqdm(total=pc.max_steps or None, initial=step, disable=not progress, desc="pretrain", unit="step")
     t0, done = time.perf_counter(), False
@@ -149,13 +155,16 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             with rt.autocast():
                 flow, a1_hat = policy.flow_terms(policy.encode(batch), a1, a0, t)
             loss = flow_loss = flow.float().mean()  # the flow loss alone is what is logged (comparable to val_loss)
-            goal_term = side_term = None
+            goal_term = side_term = col_term = None
             if goal_loss is not None:  # in float32, outside autocast: FK is a chain of small matmuls
                 goal_term = goal_loss(policy, a1_hat.float(), batch["obs_goal"], t).mean()
                 loss = loss + pc.goal_loss_weight * goal_term
             if pc.sideways_loss_weight > 0:
                 side_term = sideways_loss(policy, a1_hat.float(), batch["obs_goal"], t).mean()
                 loss = loss + pc.sideways_loss_weight * side_term
+            if collision_loss is not None:
+                col_term = collision_loss(policy, a1_hat.float(), batch, t).mean()
+                loss = loss + pc.collision_loss_weight * col_term
             if not math.isfinite(loss.item()):
                 raise FloatingPointError(f"training loss is {loss.item()} (flow loss {flow_loss.item()}) at step {step}")
             opt.zero_grad(set_to_none=True)
@@ -171,7 +180,7 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             batch_in_epoch = i + 1
             losses.append(flow_loss.item())
             bar.update(1)
-            extra = {k: f"{v.item():.2f}" for k, v in (("goal", goal_term), ("sideways", side_term)) if v is not None}
+            extra = {k: f"{v.item():.2f}" for k, v in (("goal", goal_term), ("sideways", side_term), ("collision", col_term)) if v is not None}
             bar.set_postfix(loss=f"{losses[-1]:.2f}", per_entry=f"{losses[-1] / (cfg.model.horizon * ACTION_DIM):.4f}", **extra, epoch=epoch)
             if pc.log_every and step % pc.log_every == 0 and not progress:
                 terms = "".join(f" {k} {v}" for k, v in extra.items())

@@ -65,16 +65,43 @@ def _casadi_ops():
     )
 
 
+def _torch_ops():
+    import torch
+
+    def as_t(a, ref):
+        return a if isinstance(a, torch.Tensor) else torch.as_tensor(a, dtype=ref.dtype, device=ref.device)
+
+    return SimpleNamespace(
+        name="torch",
+        where=lambda c, a, b: torch.where(c, as_t(a, b if isinstance(b, torch.Tensor) else c.float()),
+                                          as_t(b, a if isinstance(a, torch.Tensor) else c.float())),
+        maximum=lambda a, b: torch.maximum(as_t(a, b), as_t(b, a)),
+        sqrt=torch.sqrt,
+        sin=torch.sin,
+        cos=torch.cos,
+        abs=torch.abs,
+        softplus=torch.nn.functional.softplus,
+        wrap=lambda a: torch.atan2(torch.sin(a), torch.cos(a)),
+    )
+
+
 _CASADI = None
+_TORCH = None
 
 
 def ops_for(x) -> SimpleNamespace:
-    """numpy ops for arrays and numbers, CasADi ops for SX/MX/DM."""
-    global _CASADI
-    if type(x).__module__.startswith("casadi"):
+    """numpy ops for arrays and numbers, CasADi ops for SX/MX/DM, torch ops for tensors (the
+    training losses that reuse a term, differentiably)."""
+    global _CASADI, _TORCH
+    module = type(x).__module__
+    if module.startswith("casadi"):
         if _CASADI is None:
             _CASADI = _casadi_ops()
         return _CASADI
+    if module.startswith("torch"):
+        if _TORCH is None:
+            _TORCH = _torch_ops()
+        return _TORCH
     return NUMPY
 
 

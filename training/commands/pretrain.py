@@ -64,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
     hook = _eval_hook(args, cfg) if cfg.pretrain.eval_every else None
     out = pretrain(cfg, batches, args.out, action_stats=stats, stats_source=source or "", resume=args.resume,
                    meta={"dataset": str(Path(args.dataset).resolve()), "config_file": args.config},
-                   progress=not args.no_progress, eval_hook=hook, runtime=rt)
+                   progress=not args.no_progress, eval_hook=hook, runtime=rt,
+                   scene_dir=Path(args.scenes) if args.scenes else Path(args.dataset) / "scenes")
     losses = out["losses"]
     if losses:
         k = max(1, len(losses) // 10)

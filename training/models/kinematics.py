@@ -2,8 +2,9 @@
 
 The same ``RobotModel.joints`` / ``RobotModel.frames`` (read from pinocchio) that the numpy and
 CasADi versions in ``planner.robot.kinematics`` interpret, so the training loss, the planner's
-costs and the labeller's success rule see one robot. Used by the goal-point loss
-(``training.goal_loss``): the end-effector error of a predicted chunk's last waypoint.
+costs and the labeller's success rule see one robot. Used by the training losses in task space
+(``training.task_losses``): the end-effector error of a predicted chunk's last waypoint and the
+collision spheres' clearance along it.
 """
 
 from __future__ import annotations
@@ -38,6 +39,11 @@ class TorchChain:
         self.goal_joint = gf.joint
         self.goal_placement = torch.as_tensor(gf.placement, dtype=dtype)
         self.goal_points_local = torch.as_tensor(robot.goal_points_local, dtype=dtype)  # [G, 3]
+        self.body_frames = [(robot.frames[n].joint, torch.as_tensor(robot.frames[n].placement, dtype=dtype)) for n in robot.bodies]
+        sp = robot.spheres
+        self.sphere_body = None if sp is None else torch.as_tensor(sp.body, dtype=torch.long)
+        self.sphere_local = None if sp is None else torch.as_tensor(sp.center_local, dtype=dtype)  # [S, 3]
+        self.sphere_radius = None if sp is None else torch.as_tensor(sp.radius, dtype=dtype)  # [S]
 
     def joint_transforms(self, q: torch.Tensor) -> list[torch.Tensor]:
         """World transform [B, 4, 4] of every chain joint (the frame the configuration's base pose is in)."""
@@ -59,6 +65,15 @@ class TorchChain:
             local = placement.to(q.device) @ M
             out.append(local if j.parent < 0 else out[j.parent] @ local)
         return out
+
+    def sphere_centers(self, q: torch.Tensor) -> torch.Tensor:
+        """Every collision sphere's centre [B, S, 3] (Appendix A, eq. collision_sphere_fk) of configurations [B, 9]."""
+        if self.sphere_body is None:
+            raise ValueError("this robot model has no collision spheres")
+        oMi = self.joint_transforms(q)
+        T = torch.stack([oMi[j] @ P.to(q.device) for j, P in self.body_frames], dim=1)[:, self.sphere_body]  # [B, S, 4, 4]
+        c = self.sphere_local.to(q.device)
+        return torch.einsum("bsij,sj->bsi", T[..., :3, :3], c) + T[..., :3, 3]
 
     def goal_points(self, q: torch.Tensor) -> torch.Tensor:
         """Gripper goal-point centres [B, G, 3] (Appendix A, eq. goal_distance) of configurations [B, 9]."""

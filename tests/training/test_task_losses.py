@@ -1,5 +1,5 @@
 """The torch FK (training/models/kinematics.py) against the numpy chain and pinocchio, and the
-goal-point loss (training/goal_loss.py): zero where the chunk ends on the target, differentiable,
+goal-point loss (training/task_losses.py): zero where the chunk ends on the target, differentiable,
 the same in both policy frames, and wired into pretraining."""
 
 import numpy as np
@@ -9,7 +9,7 @@ import torch
 from planner.robot import kinematics as K
 from planner.robot.model import load_robot
 from training.configs import ModelConfig
-from training.goal_loss import GoalPointLoss
+from training.task_losses import GoalPointLoss
 from training.models.flow_policy import FlowPolicy
 from training.models.kinematics import TorchChain
 from training.pretrain import pretrain
@@ -105,7 +105,7 @@ def test_pretrain_with_the_goal_loss_trains_and_logs_the_flow_loss(tmp_path):
 @pytest.mark.parametrize("frame,normalization", [("start", "channel"), ("goal", "waypoint")])
 def test_sideways_loss_is_zero_along_the_heading_and_counts_slides_in_tolerance_units(robot, frame, normalization):
     from planner.quality import sideways_m
-    from training.goal_loss import sideways_loss
+    from training.task_losses import sideways_loss
 
     policy, batch = _policy_and_chunk(robot, frame, normalization)
     B = batch["action_local"].shape[0]
@@ -124,3 +124,80 @@ def test_sideways_loss_is_zero_along_the_heading_and_counts_slides_in_tolerance_
     np.testing.assert_allclose(got.numpy(), 1.0, rtol=2e-2)  # (4 cm / tol)^2
     # the same quantity as the evaluation's "Planned sideways (m)", summed there as |lat|
     assert sideways_m(slid[0].double().numpy()) == pytest.approx(0.04, rel=2e-2)
+
+
+# --- the collision loss -------------------------------------------------------------------------
+
+
+def _box_esdf(centre, half, res=0.05, lo=(-3, -3, -0.5), hi=(3, 3, 2.0)):
+    """The exact signed distance to one axis-aligned box, sampled on a grid."""
+    from planner.world.esdf import ESDF
+
+    axes = [np.arange(a, b + 1e-9, res) for a, b in zip(lo, hi)]
+    P = np.stack(np.meshgrid(*axes, indexing="ij"), -1)
+    q = np.abs(P - np.asarray(centre)) - np.asarray(half)
+    out = np.linalg.norm(np.maximum(q, 0), axis=-1) + np.minimum(q.max(-1), 0)
+    return ESDF(np.asarray(lo, float), res, out)
+
+
+def test_torch_esdf_is_the_numpy_field_and_its_gradient():
+    from training.task_losses import TorchESDF
+
+    e = _box_esdf((0.5, 0.0, 0.4), (0.2, 0.3, 0.4))
+    te = TorchESDF(e, torch.float64)
+    p = np.random.default_rng(0).uniform(-3.5, 3.5, (500, 3))  # some outside the grid (clamped)
+    np.testing.assert_allclose(te.query(torch.tensor(p)).numpy(), e.query(p), atol=1e-12)
+    pt = torch.tensor(p[:200] * 0.5, requires_grad=True)  # inside the grid
+    te.query(pt).sum().backward()
+    np.testing.assert_allclose(pt.grad.numpy(), e.query_grad(p[:200] * 0.5)[1], atol=1e-9)
+
+
+class _Store:
+    def __init__(self, esdf):
+        self.esdf = esdf
+
+    def load(self, sid):
+        from types import SimpleNamespace
+
+        return SimpleNamespace(esdf=self.esdf)
+
+
+def test_collision_loss_is_the_planner_penalty_on_the_spheres(robot):
+    from planner.costs import collision_penalty
+    from planner.costs.terms import EPS_C
+    from training.task_losses import CollisionLoss
+
+    policy, batch = _policy_and_chunk(robot, "goal", "waypoint", B=2)
+    B = 2
+    batch["start_q"] = torch.zeros(B, 9)
+    batch["scene_id"] = ["far", "near"]
+    local = batch["action_local"]
+    # scene "far": a box 2.5 m away from everything the chunk reaches; "near": a box on the first waypoint
+    far, near = _box_esdf((-2.7, -2.7, 0.3), (0.1, 0.1, 0.1)), _box_esdf((0.0, 0.0, 0.3), (0.3, 0.3, 0.3))
+    loss = CollisionLoss.__new__(CollisionLoss)
+    loss.chain, loss.stride = TorchChain(robot, torch.float32), 1
+    loss._esdf = {}
+    stores = {"far": _Store(far), "near": _Store(near)}
+    loss.store = type("S", (), {"load": lambda self, sid: stores[sid].load(sid)})()
+    a1 = policy.target(batch)
+    got = loss(policy, a1, batch, torch.tensor([1.0, 0.5]))
+    # by hand: the spheres of every waypoint against the exact box distance
+    c = K.sphere_centers(robot, local.double().numpy())  # start pose at the origin: local = world
+    want = []
+    for b, e in enumerate((far, near)):
+        delta = e.query(c[b]) - robot.spheres.radius
+        want.append(collision_penalty(delta).sum() / EPS_C)
+    np.testing.assert_allclose(got.detach().numpy(), [want[0], 0.5 * want[1]], rtol=1e-4, atol=1e-6)
+    assert want[0] < 1e-6 < want[1]
+    # differentiable into the chunk
+    a1 = a1.clone().requires_grad_(True)
+    loss(policy, a1, batch, torch.ones(2)).sum().backward()
+    assert float(a1.grad[1].abs().sum()) > 0 and float(a1.grad[0].abs().sum()) == 0.0
+
+
+def test_the_collision_loss_without_a_scene_store_is_one_clear_error(tmp_path):
+    from training.errors import TrainingError
+
+    with pytest.raises(TrainingError, match="scene store"):
+        pretrain(tiny_config(max_steps=2, collision_loss_weight=1.0), SyntheticSource(n_batches=1), tmp_path,
+                 action_stats=(np.zeros(9), np.ones(9)), progress=False, log=lambda s: None)  # fmt: skip
