@@ -68,14 +68,15 @@ def _casadi_ops():
 def _torch_ops():
     import torch
 
-    def as_t(a, ref):
-        return a if isinstance(a, torch.Tensor) else torch.as_tensor(a, dtype=ref.dtype, device=ref.device)
+    def tensors(a, b):
+        """Both operands as tensors, a Python number taking the other operand's dtype and device."""
+        ref = a if isinstance(a, torch.Tensor) else b
+        return tuple(x if isinstance(x, torch.Tensor) else torch.as_tensor(x, dtype=ref.dtype, device=ref.device) for x in (a, b))
 
     return SimpleNamespace(
         name="torch",
-        where=lambda c, a, b: torch.where(c, as_t(a, b if isinstance(b, torch.Tensor) else c.float()),
-                                          as_t(b, a if isinstance(a, torch.Tensor) else c.float())),
-        maximum=lambda a, b: torch.maximum(as_t(a, b), as_t(b, a)),
+        where=lambda c, a, b: torch.where(c, *tensors(a, b)),
+        maximum=lambda a, b: torch.maximum(*tensors(a, b)),
         sqrt=torch.sqrt,
         sin=torch.sin,
         cos=torch.cos,
