@@ -61,12 +61,6 @@ class GoalPointLoss:
         self.chain = TorchChain(robot, dtype=torch.float32)
         self.tolerance_m = tolerance_m
 
-    def miss_m(self, last_local: torch.Tensor, obs_goal: torch.Tensor) -> torch.Tensor:
-        """Mean goal-point distance (m) [B] of start-frame waypoints [B, 9] to ``obs_goal``'s points."""
-        pts = self.chain.goal_points(last_local.float())
-        target = obs_goal[:, 7:].float().to(pts.device).reshape(pts.shape)
-        return (pts - target).norm(dim=-1).mean(dim=-1)
-
     def __call__(self, policy, a1_hat: torch.Tensor, obs_goal: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """``a1_hat`` [B, H, 9] normalised in ``policy``'s frame, flow times ``t`` [B] -> L_goal [B]."""
         obs_goal = obs_goal.to(a1_hat.device)
