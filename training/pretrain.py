@@ -24,7 +24,7 @@ from tqdm import tqdm
 from training.checkpoint import config_of, flow_policy_from, load_checkpoint, save_checkpoint
 from training.configs import ACTION_DIM, TrainingConfig
 from training.errors import TrainingError
-from training.task_losses import CollisionLoss, GoalPointLoss, sideways_loss
+from training.task_losses import ChunkObjective
 from training.models.flow_policy import FlowPolicy, logit_normal_time
 from training.models.point_transformer import NeighbourCache
 from training.runtime import Runtime
@@ -134,12 +134,7 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
         plot_learning_curves(curve.path, out_dir / "curves.png")
         log(f"step {step}: " + ", ".join(f"{k} {v:.4g}" for k, v in {"success": success, **figs}.items()))
 
-    goal_loss = GoalPointLoss() if pc.goal_loss_weight > 0 else None
-    collision_loss = None
-    if pc.collision_loss_weight > 0:
-        if scene_dir is None:
-            raise TrainingError("pretrain.collision_loss_weight > 0 needs the dataset's scene store (scene_dir)")
-        collision_loss = CollisionLoss(scene_dir)
+    objective = ChunkObjective(pc, scene_dir)
     losses: list[float] = []
     bar = tqdm(total=pc.max_steps or None, initial=step, disable=not progress, desc="pretrain", unit="step")
     t0, done = time.perf_counter(), False
@@ -154,17 +149,8 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             t = logit_normal_time(a1.shape[0], pc.time_mu, pc.time_sigma, device=rt.device)
             with rt.autocast():
                 flow, a1_hat = policy.flow_terms(policy.encode(batch), a1, a0, t)
-            loss = flow_loss = flow.float().mean()  # the flow loss alone is what is logged (comparable to val_loss)
-            goal_term = side_term = col_term = None
-            if goal_loss is not None:  # in float32, outside autocast: FK is a chain of small matmuls
-                goal_term = goal_loss(policy, a1_hat.float(), batch["obs_goal"], t).mean()
-                loss = loss + pc.goal_loss_weight * goal_term
-            if pc.sideways_loss_weight > 0:
-                side_term = sideways_loss(policy, a1_hat.float(), batch["obs_goal"], t).mean()
-                loss = loss + pc.sideways_loss_weight * side_term
-            if collision_loss is not None:
-                col_term = collision_loss(policy, a1_hat.float(), batch, t).mean()
-                loss = loss + pc.collision_loss_weight * col_term
+            per_sample, terms = objective(policy, flow, a1_hat, batch, t)
+            loss, flow_loss = per_sample.mean(), flow.float().mean()  # the flow loss alone is logged (comparable to val_loss)
             if not math.isfinite(loss.item()):
                 raise FloatingPointError(f"training loss is {loss.item()} (flow loss {flow_loss.item()}) at step {step}")
             opt.zero_grad(set_to_none=True)
@@ -180,11 +166,11 @@ def pretrain(cfg: TrainingConfig, batches: BatchSource, out_dir: str | Path, *,
             batch_in_epoch = i + 1
             losses.append(flow_loss.item())
             bar.update(1)
-            extra = {k: f"{v.item():.2f}" for k, v in (("goal", goal_term), ("sideways", side_term), ("collision", col_term)) if v is not None}
+            extra = {k: f"{v.mean().item():.2f}" for k, v in terms.items()}
             bar.set_postfix(loss=f"{losses[-1]:.2f}", per_entry=f"{losses[-1] / (cfg.model.horizon * ACTION_DIM):.4f}", **extra, epoch=epoch)
             if pc.log_every and step % pc.log_every == 0 and not progress:
-                terms = "".join(f" {k} {v}" for k, v in extra.items())
-                log(f"step {step} epoch {epoch} loss {losses[-1]:.3f}{terms} ({(time.perf_counter() - t0) / len(losses):.3f} s/step)")
+                shown = "".join(f" {k} {v}" for k, v in extra.items())
+                log(f"step {step} epoch {epoch} loss {losses[-1]:.3f}{shown} ({(time.perf_counter() - t0) / len(losses):.3f} s/step)")
             if pc.ckpt_every and step % pc.ckpt_every == 0:
                 checkpoint()
             if eval_hook is not None and pc.eval_every and step % pc.eval_every == 0:

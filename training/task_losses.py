@@ -5,6 +5,10 @@
 - the collision loss (``pretrain.collision_loss_weight``): the robot's collision spheres against
   the scene's ESDF, with the planner's own penalty (eq. collision_penalty).
 
+``ChunkObjective`` adds them to the flow loss with the config's weights: pretraining takes its batch
+mean, the action-space post-training baselines (AWR, IQL) its advantage-weighted mean, so a policy
+is fine-tuned with the objective it was pretrained with.
+
 The goal-point loss, in detail:
 
 Why: Appendix B's success needs the tool within 4 cm and 20 deg of the target, and the flow loss
@@ -152,3 +156,41 @@ class CollisionLoss:
             phi = collision_penalty(d - self.chain.sphere_radius.to(d.device))
             out = out.index_add(0, rows.to(out.device), phi.sum(dim=(1, 2)) / EPS_C)
         return t.float() * out
+
+
+class ChunkObjective:
+    """The per-sample pretraining objective on one flow forward pass,
+
+        L [B] = L_FM + w_goal L_goal + w_side L_side + w_col L_col,
+
+    with the weights of a ``PretrainConfig`` (all zero: L_FM alone, Appendix C). Each term is built
+    only when its weight is positive; the collision loss needs the dataset's scene store."""
+
+    def __init__(self, pc, scene_dir=None, robot: RobotModel | None = None):
+        from training.errors import TrainingError
+
+        self.weights = {"goal": float(pc.goal_loss_weight), "sideways": float(pc.sideways_loss_weight),
+                        "collision": float(pc.collision_loss_weight)}
+        self.goal = GoalPointLoss(robot) if self.weights["goal"] > 0 else None
+        self.collision = None
+        if self.weights["collision"] > 0:
+            if scene_dir is None:
+                raise TrainingError("pretrain.collision_loss_weight > 0 needs the dataset's scene store (scene_dir)")
+            self.collision = CollisionLoss(scene_dir, robot)
+
+    def __call__(self, policy, flow: torch.Tensor, a1_hat: torch.Tensor, batch: dict,
+                 t: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+        """(L [B], {term name: [B]} for the terms in use) from ``flow_terms``' outputs. The task-space
+        terms run in float32 (FK is a chain of small matmuls; outside any autocast region)."""
+        a1_hat = a1_hat.float()
+        terms: dict[str, torch.Tensor] = {}
+        if self.goal is not None:
+            terms["goal"] = self.goal(policy, a1_hat, batch["obs_goal"], t)
+        if self.weights["sideways"] > 0:
+            terms["sideways"] = sideways_loss(policy, a1_hat, batch["obs_goal"], t)
+        if self.collision is not None:
+            terms["collision"] = self.collision(policy, a1_hat, batch, t)
+        total = flow.float()
+        for name, term in terms.items():
+            total = total + self.weights[name] * term
+        return total, terms

@@ -12,6 +12,7 @@ from training.configs import ModelConfig
 from training.task_losses import GoalPointLoss
 from training.models.flow_policy import FlowPolicy
 from training.models.kinematics import TorchChain
+from training.normalization import streaming_stats
 from training.pretrain import pretrain
 
 from tests.training.conftest import SyntheticSource, make_batch, tiny_config
@@ -201,3 +202,52 @@ def test_the_collision_loss_without_a_scene_store_is_one_clear_error(tmp_path):
     with pytest.raises(TrainingError, match="scene store"):
         pretrain(tiny_config(max_steps=2, collision_loss_weight=1.0), SyntheticSource(n_batches=1), tmp_path,
                  action_stats=(np.zeros(9), np.ones(9)), progress=False, log=lambda s: None)  # fmt: skip
+
+
+def test_the_objective_is_the_flow_loss_plus_the_weighted_terms(robot):
+    from training.configs import PretrainConfig
+    from training.task_losses import ChunkObjective, sideways_loss
+
+    policy, batch = _policy_and_chunk(robot, "goal", "waypoint")
+    a1 = policy.target(batch)
+    a1_hat = a1 + 0.3 * torch.randn_like(a1)
+    flow, t = torch.rand(a1.shape[0]) * 100, torch.rand(a1.shape[0])
+    total, terms = ChunkObjective(PretrainConfig(goal_loss_weight=3.0, sideways_loss_weight=2.0), robot=robot)(
+        policy, flow, a1_hat, batch, t)
+    goal = GoalPointLoss(robot)(policy, a1_hat, batch["obs_goal"], t)
+    side = sideways_loss(policy, a1_hat, batch["obs_goal"], t)
+    assert set(terms) == {"goal", "sideways"} and bool((goal > 0).all()) and bool((side > 0).all())
+    torch.testing.assert_close(total, flow + 3.0 * goal + 2.0 * side)
+    alone, none = ChunkObjective(PretrainConfig())(policy, flow, a1_hat, batch, t)  # the paper's L_FM alone
+    assert none == {} and torch.equal(alone, flow)
+
+
+@pytest.mark.parametrize("method", ["awr", "iql"])
+def test_action_space_baselines_fine_tune_with_the_pretraining_objective(tmp_path, method):
+    """AWR / IQL weigh the same per-sample objective the policy was pretrained with: with a goal
+    weight their policy loss is w_b * (L_FM + w_goal L_goal), not the flow loss alone."""
+    from training.checkpoint import load_checkpoint
+    from training.posttrain.loop import build_method
+    from training.task_losses import ChunkObjective
+
+    torch.manual_seed(0)
+    src = SyntheticSource(n_batches=2, B=8)
+    ckpt = pretrain(tiny_config(max_steps=4), src, tmp_path, action_stats=streaming_stats(src(0)), progress=False,
+                    log=lambda s: None)["checkpoint"]  # fmt: skip
+    losses = {}
+    for w in (0.0, 20.0):
+        cfg = tiny_config(goal_loss_weight=w)
+        m = build_method(method, cfg, load_checkpoint(ckpt))
+        batch, weights = make_batch(8, seed=3), torch.rand(8) + 0.5
+        feat = m.encode(batch)
+        state = m.gen.get_state()
+        losses[w] = m.weighted_policy_loss(feat, batch, weights)
+        m.gen.set_state(state)  # the same a_0 and t, drawn again, for the reference
+        a1 = m.flow.target(batch)
+        a0 = torch.randn(a1.shape, generator=m.gen)
+        pc = cfg.pretrain
+        t = torch.sigmoid(torch.randn(a1.shape[0], generator=m.gen) * pc.time_sigma + pc.time_mu)
+        flow, a1_hat = m.flow.flow_terms(feat, a1, a0, t)
+        ref = ChunkObjective(pc)(m.flow, flow, a1_hat, batch, t)[0]
+        torch.testing.assert_close(losses[w], (weights * ref).mean())
+    assert losses[20.0] > losses[0.0]

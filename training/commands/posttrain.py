@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     for name in methods:
         torch.manual_seed(pc.seed)
         out = posttrain(name, cfg, args.flow, batches, args.out, eval_hook=hook, resume=args.resume, runtime=rt,
-                        progress=not args.no_progress, meta={"dataset": str(Path(args.dataset).resolve())})
+                        scene_dir=scenes if scenes.is_dir() else None, progress=not args.no_progress, meta={"dataset": str(Path(args.dataset).resolve())})
         curves[name] = out["curve"]
         print(f"{name}: checkpoint {out['checkpoint']}, eval curve {out['curve']}")
     if len(curves) > 1:

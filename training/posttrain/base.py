@@ -14,6 +14,7 @@ from training.configs import ACTION_DIM, TrainingConfig
 from training.models.critics import TokenCritic
 from training.models.flow_policy import FlowPolicy
 from training.models.point_transformer import NeighbourCache, ObsFeatures
+from training.task_losses import ChunkObjective
 
 
 class PosttrainMethod:
@@ -21,8 +22,9 @@ class PosttrainMethod:
 
     name = "base"
 
-    def __init__(self, cfg: TrainingConfig, flow: FlowPolicy, generator_seed: int = 0):
+    def __init__(self, cfg: TrainingConfig, flow: FlowPolicy, generator_seed: int = 0, scene_dir=None):
         self.cfg = cfg
+        self.scene_dir = scene_dir  # the dataset's scene store (the objective's collision term needs it)
         self.flow = flow
         for p in flow.encoder.parameters():
             p.requires_grad_(False)
@@ -120,9 +122,10 @@ class FlowFinetuneMethod(PosttrainMethod):
     CRITICS = ("q", "v")  # construction order: the initial weights follow it
     TARGET = "q"  # the critic with a Polyak-averaged copy, ``<name>_target``
 
-    def __init__(self, cfg: TrainingConfig, flow: FlowPolicy, generator_seed: int = 0):
-        super().__init__(cfg, flow, generator_seed)
+    def __init__(self, cfg: TrainingConfig, flow: FlowPolicy, generator_seed: int = 0, scene_dir=None):
+        super().__init__(cfg, flow, generator_seed, scene_dir)
         m, pc = cfg.model, cfg.posttrain
+        self._objective: ChunkObjective | None = None  # built on the first update: evaluation needs none
         self.opt_flow = adam(flow.parameters(), pc.policy_lr)  # encoder excluded: frozen
         tokens = {"q": m.horizon, "v": 0}  # Q reads the chunk, V the state alone
         for name in self.CRITICS:
@@ -147,7 +150,7 @@ class FlowFinetuneMethod(PosttrainMethod):
         f, f_next = self.encode(batch), self.encode(batch, "next_")
         a = self.flow.target(batch)
         loss_v, loss_q, weights = self.critic_update(f, f_next, a, batch["reward"].float(), batch["done"].float())
-        loss_pi = self.weighted_flow_loss(f, batch, weights)
+        loss_pi = self.weighted_policy_loss(f, batch, weights)
         step(self.opt_flow, loss_pi, pc.grad_clip)
         return {"loss_v": loss_v.item(), "loss_q": loss_q.item(), "loss_pi": loss_pi.item(),
                 "weight_mean": weights.mean().item()}
@@ -155,13 +158,17 @@ class FlowFinetuneMethod(PosttrainMethod):
     def q_action(self, feat: ObsFeatures, a: torch.Tensor) -> torch.Tensor:
         return self.q(feat, a)
 
-    def weighted_flow_loss(self, feat: ObsFeatures, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:
+    def weighted_policy_loss(self, feat: ObsFeatures, batch: dict[str, torch.Tensor], weights: torch.Tensor) -> torch.Tensor:
         pc = self.cfg.pretrain
         self.flow.train()
         a1 = self.flow.target(batch)
         a0 = torch.randn(a1.shape, generator=self.gen).to(self.device)
         t = torch.sigmoid(torch.randn(a1.shape[0], generator=self.gen) * pc.time_sigma + pc.time_mu).to(self.device)
-        return (weights.detach() * self.flow.flow_loss(feat, a1, a0, t)).mean()
+        flow, a1_hat = self.flow.flow_terms(feat, a1, a0, t)
+        if self._objective is None:
+            self._objective = ChunkObjective(pc, self.scene_dir)
+        per_sample, _ = self._objective(self.flow, flow, a1_hat, batch, t)
+        return (weights.detach() * per_sample).mean()
 
     @torch.no_grad()
     def policy_action(self, batch: dict[str, torch.Tensor], feat: ObsFeatures | None = None,

@@ -39,17 +39,18 @@ def _forever(batches: BatchSource) -> Iterator[dict[str, torch.Tensor]]:
         epoch += 1
 
 
-def build_method(name: str, cfg: TrainingConfig, flow_blob: dict[str, Any]):
+def build_method(name: str, cfg: TrainingConfig, flow_blob: dict[str, Any], scene_dir: str | Path | None = None):
     cls, options = method_class(name)
-    return cls(cfg, flow_policy_from(flow_blob), generator_seed=cfg.posttrain.seed, **options)
+    return cls(cfg, flow_policy_from(flow_blob), generator_seed=cfg.posttrain.seed, scene_dir=scene_dir, **options)
 
 
 def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batches: BatchSource, out_dir: str | Path,
               *, eval_hook: EvalHook | None = None, resume: bool = False, progress: bool = True,
               meta: dict[str, Any] | None = None, log: Callable[[str], None] = print,
-              runtime: Runtime | None = None) -> dict[str, Any]:
+              runtime: Runtime | None = None, scene_dir: str | Path | None = None) -> dict[str, Any]:
     """Run ``method_name`` for T updates from the pretrained ``flow_ckpt``; returns the checkpoint
-    path, the method object and the per-iteration logs. ``cfg.model`` comes from the flow checkpoint."""
+    path, the method object and the per-iteration logs. ``cfg.model`` comes from the flow checkpoint;
+    ``scene_dir`` (the dataset's scene store) is needed only by a collision term in the objective."""
     out_dir = Path(out_dir)
     ckpt_path = out_dir / f"{method_name}.pt"
     flow_blob = load_checkpoint(flow_ckpt, kind="flow")
@@ -62,7 +63,7 @@ def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batc
         # networks come from the files; the budget (total_updates, eval/ckpt cadence) from ``cfg``
     torch.manual_seed(cfg.posttrain.seed)
     rt = runtime or Runtime(cfg.runtime)
-    method = build_method(method_name, cfg, flow_blob).to(rt.device)
+    method = build_method(method_name, cfg, flow_blob, scene_dir).to(rt.device)
     log(f"{method_name} on {rt.describe()}")
     if resume:
         for k, m in method.modules().items():

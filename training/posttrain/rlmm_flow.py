@@ -38,8 +38,8 @@ class LatentSteeringMethod(PosttrainMethod):
     """Latent-space post-training of a frozen flow policy (Algorithm 1, all four variants)."""
 
     def __init__(self, cfg: TrainingConfig, flow: FlowPolicy, *, warmup: bool, ctf: bool, shared_latent: bool,
-                 generator_seed: int = 0):
-        super().__init__(cfg, flow, generator_seed)
+                 generator_seed: int = 0, scene_dir=None):
+        super().__init__(cfg, flow, generator_seed, scene_dir)
         for p in flow.parameters():  # Line 3: freeze pi_dp^W
             p.requires_grad_(False)
         m, pc = cfg.model, cfg.posttrain
