@@ -20,7 +20,7 @@ import csv
 import math
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +85,11 @@ def load_policy(path: str | Path, seed: int = 0) -> Policy:
         m.load_state_dict(blob["modules"][k])
         m.eval()
     method.gen.manual_seed(seed)
-    return method_policy(method, name)
+    t = blob["state"].get("step")
+    if t is None or int(t) >= method.cfg.posttrain.total_updates:
+        return method_policy(method, name)
+    pol = method_policy(method, name, int(t))  # a best checkpoint acts as at its update (its CTF stage)
+    return replace(pol, name=f"{name}@{int(t)}", label=f"{pol.label} @ {int(t)}")
 
 
 def method_policy(method, name: str, t: int | None = None) -> Policy:

@@ -143,3 +143,27 @@ def test_every_method_runs_and_resumes(name, flow_ckpt, tmp_path):
     more = posttrain(name, cfg, flow_ckpt, src, tmp_path, resume=True, progress=False, log=lambda s: None)
     assert len(more["history"]) == 2
     assert load_checkpoint(more["checkpoint"])["state"]["step"] == 6
+
+
+def test_posttrain_keeps_the_curves_best_point_and_evaluation_acts_as_at_that_update(flow_ckpt, tmp_path):
+    """``<method>_best.pt`` is the evaluation point with the highest executed success (then reward),
+    update 0 included; loading it gives the policy of that update, labelled with it."""
+    from training.evaluate import load_policy
+
+    successes = iter([10.0, 30.0, 50.0, 20.0, 50.0])  # updates 0, 10, 20, 30, 40: best at 20 (ties keep the first)
+
+    def hook(method, t):
+        return {"eval_reward": -1.0, "success": next(successes)}
+
+    src = SyntheticSource(n_batches=2, B=4, seed=5)
+    cfg = tiny_config()
+    cfg.posttrain.total_updates, cfg.posttrain.warmup_updates, cfg.posttrain.t_cf = 40, 5, 25
+    out = posttrain("rlmm_flow", cfg, flow_ckpt, src, tmp_path, eval_hook=hook, progress=False, log=lambda s: None)
+    best = load_checkpoint(tmp_path / "rlmm_flow_best.pt", kind="posttrain")
+    assert best["state"]["step"] == 20 and load_checkpoint(out["checkpoint"])["state"]["step"] == 40
+    pol = load_policy(tmp_path / "rlmm_flow_best.pt")
+    assert pol.name == "rlmm_flow@20" and pol.label.endswith("@ 20")
+    assert load_policy(out["checkpoint"]).name == "rlmm_flow"
+    batch = make_batch(4, seed=11)
+    a = pol.act_local(batch)
+    assert a.shape == (4, 50, 9) and torch.isfinite(a).all()

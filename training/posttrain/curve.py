@@ -94,7 +94,8 @@ def plot_curves(csv_paths: dict[str, str | Path], png_path: str | Path, title: s
         ax.set_xlabel("update")
         ax.set_ylabel(ylabel, fontsize=8)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if ax.get_lines():
+            ax.legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
     png_path = Path(png_path)

@@ -39,6 +39,15 @@ def _forever(batches: BatchSource) -> Iterator[dict[str, torch.Tensor]]:
         epoch += 1
 
 
+BEST_SUFFIX = "_best.pt"  # <method>_best.pt: the evaluation curve's best point (executed success, then reward)
+
+
+def _rank(row: dict[str, float]) -> tuple[float, float]:
+    """Order of evaluation points: executed success (when the hook executes), then the reward."""
+    s = row.get("success", -math.inf)
+    return (s if math.isfinite(s) else -math.inf, row["eval_reward"])
+
+
 def build_method(name: str, cfg: TrainingConfig, flow_blob: dict[str, Any], scene_dir: str | Path | None = None):
     cls, options = method_class(name)
     return cls(cfg, flow_policy_from(flow_blob), generator_seed=cfg.posttrain.seed, scene_dir=scene_dir, **options)
@@ -49,7 +58,9 @@ def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batc
               meta: dict[str, Any] | None = None, log: Callable[[str], None] = print,
               runtime: Runtime | None = None, scene_dir: str | Path | None = None) -> dict[str, Any]:
     """Run ``method_name`` for T updates from the pretrained ``flow_ckpt``; returns the checkpoint
-    path, the method object and the per-iteration logs. ``cfg.model`` comes from the flow checkpoint;
+    path, the method object and the per-iteration logs; ``<method>_best.pt`` beside it holds the
+    evaluation curve's best point (executed success, then reward; update 0 is the pretrained
+    policy itself, so a run that never improved on it says so). ``cfg.model`` comes from the flow checkpoint;
     ``scene_dir`` (the dataset's scene store) is needed only by a collision term in the objective."""
     out_dir = Path(out_dir)
     ckpt_path = out_dir / f"{method_name}.pt"
@@ -77,15 +88,23 @@ def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batc
     curve = RewardCurve(out_dir / f"{method_name}_eval_curve.csv")
     meta = {**(meta or {}), "flow_checkpoint": str(flow_ckpt)}
 
-    def checkpoint(t: int) -> None:
-        save_checkpoint(ckpt_path, kind="posttrain", method=method_name, config=cfg, modules=method.modules(),
+    def checkpoint(t: int, path: Path = ckpt_path) -> None:
+        save_checkpoint(path, kind="posttrain", method=method_name, config=cfg, modules=method.modules(),
                         optimizers=method.optimizers(), state={"step": t, "generator": method.gen.get_state()}, meta=meta)
 
     history: list[dict[str, float]] = []
+    best_path = out_dir / f"{method_name}{BEST_SUFFIX}"
+    best = max((_rank(r) for r in curve.rows if r["step"] <= t_done), default=None) if best_path.is_file() else None
+
     def evaluate(t: int, logs: dict[str, float]) -> None:
+        nonlocal best
         val = eval_hook(method, t)
         val = dict(val) if isinstance(val, dict) else {"eval_reward": val}
-        curve.record(t, val.pop("eval_reward"), **val, **{k: v for k, v in logs.items() if k.startswith("loss")})
+        row = {"eval_reward": val.pop("eval_reward"), **val}
+        curve.record(t, row["eval_reward"], **val, **{k: v for k, v in logs.items() if k.startswith("loss")})
+        if best is None or _rank(row) > best:  # the curve's best point, kept beside the last
+            best = _rank(row)
+            checkpoint(t, best_path)
 
     if eval_hook is not None and t_done == 0:
         evaluate(0, {})
