@@ -115,8 +115,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU (default: the last CPU of the affinity set; -1: don't pin)")
     ap.add_argument("--sample-workers", type=int, default=1, help="processes for task sampling only (planning is always one process)")
     ap.add_argument("--rerender", type=Path, default=None, metavar="JSON", help="recompute the summary and Markdown from a results JSON's records")
+    ap.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a top-level [planner] setting of the expert, e.g. astar_cuspfree_expansions=3000 (repeatable)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    try:
+        planner_options = _planner_options(args.planner_option)
+    except Exception as e:  # noqa: BLE001 - a bad KEY=VALUE is the user's, one line
+        ap.error(f"--planner-option: {e}")
     planners = "".join(p.strip() for p in args.planners.split(",") if p.strip())
     if set(planners) - set("abcde") or not planners:
         ap.error(f"--planners: use a comma-separated subset of a,b,c,d,e (got {args.planners!r})")
@@ -141,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore")
     res = run_benchmark(args.tasks, args.scenes, args.seed, planners, None if args.no_cache else args.cache_dir,
                         args.ompl_time, args.ompl_simplify, bit_times, args.peer_tasks, args.feasibility_time,
-                        args.feasibility_tasks, not args.no_progress, args.sample_workers, pinned)  # fmt: skip
+                        args.feasibility_tasks, not args.no_progress, args.sample_workers, pinned, planner_options)  # fmt: skip
     command = "PYTHONPATH=. python benchmarks/bench_planner.py " + " ".join(sys.argv[1:] if argv is None else argv)
     mach = machine()
     res["meta"].update(command=command, machine=mach, git_head=_git_head(), load_end=load_average())
@@ -149,6 +155,24 @@ def main(argv: list[str] | None = None) -> int:
     print(md)
     _write(res, md, args.out)
     return 0
+
+
+def _planner_options(items: list[str]) -> dict:
+    """``["key=value", ...]`` -> {key: value} for ``PlannerConfig``, each value parsed as TOML and
+    the whole checked by building the config (unknown keys and bad values are one-line errors)."""
+    import tomllib
+
+    from planner.config import PlannerConfig
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"expected KEY=VALUE, got {item!r}")
+        out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+    if out:
+        PlannerConfig.from_dict({**PlannerConfig().to_dict(), **out})
+    return out
 
 
 def _git_head() -> str | None:

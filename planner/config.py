@@ -216,6 +216,11 @@ class PlannerConfig(StrictConfig):
     # searches past 300 expansions were mostly turn-arounds ending in a cusp, which the
     # chunk labels non-smooth anyway (docs/DECISIONS.md)
     astar_max_expansions: int = 300
+    # when that budget runs out: a second search that forbids cusps (a direction change is a
+    # kink of the stored chunk, labelled non_smooth) with this many expansions, before the
+    # grid fallback (0: off). Trades planning time for high-quality yield on start poses
+    # that face away from the goal in clutter (BENCHMARKS.md, issue 18, third session)
+    astar_cuspfree_expansions: int = 0
     # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
     # the back end shortens anyway
     astar_heuristic_weight: float = 2.0
@@ -243,7 +248,8 @@ class PlannerConfig(StrictConfig):
         if not 1 <= lo <= hi:
             raise PlannerUserError(f"planner.relaxed.max_iter_min/max must satisfy 1 <= min <= max, got {lo}, {hi}")
         self.in_range("goal_tolerance_m", "min_duration_s", lo=0.0, lo_open=True)
-        self.in_range("self_collision_slack_m", "ik_base_weight", "astar_switch_penalty", "astar_shot_every", lo=0.0)
+        self.in_range("self_collision_slack_m", "ik_base_weight", "astar_switch_penalty", "astar_shot_every",
+                      "astar_cuspfree_expansions", lo=0.0)
         self.in_range("ik_seeds", "astar_max_expansions", lo=1)
         self.in_range("astar_heuristic_weight", lo=1.0)
         self.in_range("ipopt_print_level", lo=0, hi=12)

@@ -241,6 +241,14 @@ class ExpertPlanner:
                            max_expansions=self.cfg.astar_max_expansions, heuristic_weight=self.cfg.astar_heuristic_weight,
                            switch_penalty=self.cfg.astar_switch_penalty, shot_every=self.cfg.astar_shot_every)  # fmt: skip
         info = {"astar_expansions": res.expansions, "astar_reason": res.reason, "astar_cusps": res.cusps}
+        if res.reason == "budget_grid_fallback" and self.cfg.astar_cuspfree_expansions > 0:
+            retry = hybrid_astar(self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
+                                 max_expansions=self.cfg.astar_cuspfree_expansions, heuristic_weight=self.cfg.astar_heuristic_weight,
+                                 switch_penalty=math.inf, shot_every=self.cfg.astar_shot_every)  # fmt: skip
+            info.update(astar_cuspfree_expansions=retry.expansions, astar_cuspfree_reason=retry.reason)
+            if retry.reason == "ok":
+                res = retry
+                info.update(astar_reason="ok_cuspfree", astar_cusps=0)
         if res.path is None:
             return None, 0.0, f"astar_{res.reason}", info
         path = res.path.copy()

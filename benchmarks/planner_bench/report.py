@@ -178,6 +178,8 @@ def report_md(result: dict, command: str, mach: str) -> str:
               f"IK {ts['ik_s']:.1f} s over {ts['ik_calls']} `ik.solve` calls; {ts['failed_draws']} `make_task` calls returned None.")  # fmt: skip
     md.append(f"- task rejections (per attempt, by reason): {ts['rejections']}")
     md.append(f"- scene build (generate + ESDF + floor): median {np.median(ts['scene_build_s']):.2f} s; robot + ExpertPlanner (NLP) build {meta['nlp_build_s']:.1f} s")
+    if meta.get("planner_options"):
+        md.append("- expert planner options (over the defaults): " + ", ".join(f"`{k} = {v}`" for k, v in meta["planner_options"].items()))
     lab = ", ".join(f"({p}) {summ[p]['label_s_median']:.3f} s" for p in meta["planners"] if p in summ)
     md.append(f"- labelling (`label` on the 50-waypoint chunk, exact fcl with distances), median per trajectory: {lab}")
     if "a" in summ:

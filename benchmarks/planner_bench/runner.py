@@ -199,11 +199,14 @@ def _jsonable(o):
 def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners: str = "abc", cache_dir: Path | None = None,
                   ompl_time_s: float = 2.0, ompl_simplify_s: float = 1.0, bit_times: tuple[float, float] = (1.0, 10.0),
                   peer_tasks: int | None = None, feasibility_time_s: float = 0.0, feasibility_tasks: int | None = None,
-                  progress: bool = True, sample_workers: int = 1, pin_cpu: int | None = None) -> dict:  # fmt: skip
+                  progress: bool = True, sample_workers: int = 1, pin_cpu: int | None = None,
+                  planner_options: dict | None = None) -> dict:  # fmt: skip
     """The benchmark's core: sample / load tasks, solve them with ``planners`` (a subset of
     "abcde"), label everything; with ``feasibility_time_s > 0`` decide feasibility with BIT*
     on ``feasibility_tasks`` of them (all by default). ``peer_tasks``: the OMPL peers run on
-    that evenly spread subset only (all by default). Returns ``{"records", "summary", "meta"}``."""
+    that evenly spread subset only (all by default). ``planner_options``: top-level
+    ``PlannerConfig`` overrides for the expert (the task set is sampled with the defaults, so
+    runs with different options plan the same tasks). Returns ``{"records", "summary", "meta"}``."""
     from planner.expert import ExpertPlanner
     from planner.robot import load_robot
 
@@ -216,6 +219,7 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
     robot = load_robot()
     planner = ExpertPlanner(robot)
     meta["nlp_build_s"] = time.perf_counter() - t0
+    meta["planner_options"] = dict(planner_options or {})
     ctx = Context(robot, planner)
     want_ompl = bool(set(planners) & set(PEERS)) or feasibility_time_s > 0
     if want_ompl:
@@ -236,6 +240,10 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
                         "scene_build_s": ts["scene_build_s"], "per_scene": ts["per_scene"],
                         "sample_workers": ts.get("workers", 1)}  # fmt: skip
     tasks = ts["tasks"]
+    if planner_options:  # the expert under test plans with the overrides; the tasks stay the defaults'
+        from planner.config import PlannerConfig
+
+        ctx.planner = ExpertPlanner(robot, PlannerConfig.from_dict({**planner.cfg.to_dict(), **planner_options}))
     if pin_cpu is not None and hasattr(os, "sched_setaffinity"):  # planning on one core (after any sampling pool)
         os.sched_setaffinity(0, {pin_cpu})
     meta["pinned_cpu"] = pin_cpu

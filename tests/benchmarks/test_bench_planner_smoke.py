@@ -146,3 +146,16 @@ def test_peer_path_starts_and_ends_on_the_task(cache_dir):
     assert abs((path[-1, 2] - q1[2] + math.pi) % (2 * math.pi) - math.pi) < 1e-6  # OMPL wraps the heading
     step = np.hypot(*np.diff(path[:, :2], axis=0).T)
     assert step.max() <= 2 * peers.DENSE_STEP_M  # interpolated along the Reeds-Shepp curves, not their chords
+
+
+def test_planner_options_parse_as_toml_and_reject_unknown_keys_in_one_line(capsys):
+    import bench_planner
+
+    assert bench_planner._planner_options(["astar_cuspfree_expansions=3000", "astar_switch_penalty = 2.5"]) == {
+        "astar_cuspfree_expansions": 3000, "astar_switch_penalty": 2.5}
+    for bad in ("astar_cuspfree_expansions", "no_such_key=1", "astar_cuspfree_expansions=-1"):
+        with pytest.raises(SystemExit) as e:
+            bench_planner.main(["--planner-option", bad, "--no-progress"])
+        assert e.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert "error: --planner-option:" in err, err

@@ -112,7 +112,8 @@ def test_hybrid_astar_ends_on_the_goal_exactly_with_an_analytic_expansion(open_f
 def test_hybrid_astar_counts_the_cusps_of_its_path():
     """Nosed into a dead-end corridor with the goal in the room behind, facing the room:
     with a cheap switch the path backs out and drives forward (one cusp); the count is
-    what the path's drive directions say."""
+    what the path's drive directions say; with cusps forbidden it turns around in one direction
+    of travel."""
     from scipy.ndimage import distance_transform_edt
 
     res = 0.05
@@ -120,7 +121,7 @@ def test_hybrid_astar_counts_the_cusps_of_its_path():
     free = ((X > 0.1) & (X < 6) & (Y > 0.1) & (Y < 5.9)) | ((X >= 6) & (X < 9) & (np.abs(Y - 3) < 0.45))
     field = FloorField(np.array([0.0, 0.0]), res, distance_transform_edt(free) * res)
     fp = Footprint.for_box(0.685, 0.57)
-    for switch, want in ((0.5, 1), (2.0, None)):
+    for switch, want in ((0.5, 1), (2.0, None), (math.inf, 0)):  # inf: cusps forbidden (the expert's retry)
         r = hybrid_astar(field, fp, np.array([8.5, 3.0, 0.0]), np.array([3.0, 3.0, math.pi]), kappa_max=2.0,
                          heuristic_weight=2.0, switch_penalty=switch)  # fmt: skip
         assert r.reason == "ok"
