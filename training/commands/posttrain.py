@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
                         scene_dir=scenes if scenes.is_dir() else None, progress=not args.no_progress, meta={"dataset": str(Path(args.dataset).resolve())})
         curves[name] = out["curve"]
         print(f"{name}: checkpoint {out['checkpoint']}, eval curve {out['curve']}")
-    if len(curves) > 1:
-        png = plot_curves(curves, Path(args.out) / "eval_curves.png")
-        print(f"evaluation curves: {png}")
+    # every method of this run on one plot; not "curves.png", which is pretrain's when both share --out
+    png = plot_curves(curves, Path(args.out) / "eval_curves.png", "Post-training: executed evaluation per method")
+    print(f"evaluation curves: {png}")
     return 0
