@@ -189,4 +189,36 @@ def report_md(result: dict, command: str, mach: str) -> str:
     for p in meta["planners"]:
         if p in summ:
             md.append(f"- ({p}) statuses: {summ[p]['status_counts']}")
+    by = frontend_breakdown(result["records"])
+    if by:
+        md += ["", "(a) by what the front end's hybrid A* returned (a cusp, a change of drive direction, is a kink of the "
+               "stored chunk: `non_smooth`):", "", "| front end | tasks | high quality | median time (s) | top defects |",
+               "| --- | --- | --- | --- | --- |"]  # fmt: skip
+        for k, v in by.items():
+            md.append(f"| {k} | {v['tasks']} | {v['high_quality']} ({100 * v['high_quality'] / v['tasks']:.0f} %) | "
+                      f"{v['median_time_s']:.3f} | {v['defects']} |")
     return "\n".join(md) + "\n"
+
+
+def frontend_breakdown(records: list[dict]) -> dict:
+    """The expert's records grouped by the front end's outcome (lattice path without / with cusps,
+    a cusp-free retry, the grid fallback): tasks, high quality, median time, defect counts."""
+    groups: dict[str, list] = {}
+    for r in records:
+        a = r.get("a")
+        if not a or a.get("astar_reason") is None:
+            continue
+        reason = a["astar_reason"]
+        key = {"ok": "lattice path, no cusp" if not a.get("astar_cusps") else "lattice path with cusp(s)",
+               "ok_cuspfree": "cusp-free retry after the budget", "budget_grid_fallback": "budget spent: grid fallback"}.get(reason, reason)
+        groups.setdefault(key, []).append(a)
+    out = {}
+    for k, rows in groups.items():
+        defects: dict[str, int] = {}
+        for a in rows:
+            for d in a["defects"]:
+                defects[d] = defects.get(d, 0) + 1
+        out[k] = {"tasks": len(rows), "high_quality": sum(bool(a["high_quality"]) for a in rows),
+                  "median_time_s": float(np.median([a["time_s"] for a in rows])),
+                  "defects": ", ".join(f"{d} {n}" for d, n in sorted(defects.items(), key=lambda t: -t[1])[:3]) or "-"}
+    return out

@@ -104,6 +104,7 @@ def run_task(ctx: Context, scene, world, checker, task, planners: str) -> dict:
         rec["a"] = {"time_s": plan.frontend_time_s + plan.solve_time_s, "frontend_s": plan.frontend_time_s,
                     "backend_s": plan.solve_time_s, "cpu_s": cpu, "status": plan.status, "converged": bool(plan.success),
                     "iterations": plan.iterations, "astar_expansions": plan.info.get("astar_expansions"),
+                    "astar_reason": plan.info.get("astar_reason"), "astar_cusps": plan.info.get("astar_cusps"),
                     "constraint_violation": float(plan.constraint_violation),
                     **judge(robot, world, checker, task, dense, plan.success)}  # fmt: skip
     if "b" in planners:

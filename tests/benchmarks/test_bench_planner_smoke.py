@@ -159,3 +159,14 @@ def test_planner_options_parse_as_toml_and_reject_unknown_keys_in_one_line(capsy
         assert e.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert "error: --planner-option:" in err, err
+
+
+def test_frontend_breakdown_groups_the_expert_by_what_hybrid_astar_returned():
+    def rec(reason, cusps, hq, t, defects=()):
+        return {"a": {"astar_reason": reason, "astar_cusps": cusps, "high_quality": hq, "time_s": t, "defects": list(defects)}}
+
+    by = report.frontend_breakdown([rec("ok", 0, True, 0.1), rec("ok", 0, False, 0.3, ["collision"]), rec("ok", 1, False, 0.2, ["non_smooth"]),
+                                    rec("budget_grid_fallback", 0, False, 0.4, ["collision", "non_smooth"]), {"b": {}}])  # fmt: skip
+    assert by["lattice path, no cusp"] == {"tasks": 2, "high_quality": 1, "median_time_s": pytest.approx(0.2), "defects": "collision 1"}
+    assert by["lattice path with cusp(s)"]["defects"] == "non_smooth 1"
+    assert by["budget spent: grid fallback"]["tasks"] == 1 and set(by) == {"lattice path, no cusp", "lattice path with cusp(s)", "budget spent: grid fallback"}

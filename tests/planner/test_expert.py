@@ -117,3 +117,33 @@ def test_two_scenes_planned_alternately_give_the_plans_of_each_alone(planner, pr
     for pl, scene, task, want in ((p2, proc_scene, ta, qa), (planner, other, tb, qb), (planner, proc_scene, ta, qa),
                                   (p2, other, tb, qb)):
         np.testing.assert_array_equal(q(pl, scene, task), want)
+
+
+def test_a_spent_lattice_budget_retries_without_cusps_before_the_grid_fallback(robot, proc_scene, solved, monkeypatch):
+    """With ``astar_cuspfree_expansions`` the front end, when hybrid A* falls back to the grid
+    path, searches again with cusps forbidden and plans from that path when it finds one; off (0),
+    the grid path is the guess."""
+    import math
+
+    import planner.expert as E
+    from planner.frontend.hybrid_astar import AStarResult
+
+    task, _ = solved[0]
+    real, calls = E.hybrid_astar, []
+
+    def spent_first(*a, **k):
+        calls.append(k)
+        res = real(*a, **k)
+        if len(calls) == 1:  # the first search "runs out": its path stands in for the grid fallback
+            return AStarResult(res.path, k["max_expansions"] + 1, "budget_grid_fallback")
+        return res
+
+    monkeypatch.setattr(E, "hybrid_astar", spent_first)
+    p = ExpertPlanner(robot, PlannerConfig(astar_cuspfree_expansions=2000))
+    guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
+    assert reason == "ok" and guess is not None and len(calls) == 2
+    assert calls[1]["switch_penalty"] == math.inf and calls[1]["max_expansions"] == 2000
+    assert info["astar_reason"] == "ok_cuspfree" and info["astar_cusps"] == 0 and info["astar_cuspfree_reason"] == "ok"
+    calls.clear()
+    _, _, _, info = ExpertPlanner(robot).front_end(proc_scene, task, np.random.default_rng(task.seed))  # off by default
+    assert len(calls) == 1 and info["astar_reason"] == "budget_grid_fallback"
