@@ -135,3 +135,14 @@ def test_paired_difference_and_comparison_table():
     assert "| Base Flow | seen | 10 | 0 [0, 28] | - |" in table
     assert "| RLMM-Flow | seen | 10 | 50 [24, 76] | +50 [" in table
     assert comparison_table({("rlmm_flow", "seen"): rs([True])}, {}, ("seen",)) == ""  # no reference: no table
+
+
+def test_checkpoints_that_share_a_name_get_distinct_rows_and_the_first_stays_the_reference():
+    from training.commands.evaluate import distinct_names
+    from training.evaluate import Policy
+
+    pols = [Policy("expert", "Expert (dataset)", None), Policy("base_flow", "Base Flow", None),
+            Policy("base_flow", "Base Flow", None), Policy("awr", "Action-space AWR", None)]
+    out = distinct_names(pols, [None, "/r/run/flow.pt", "/r/run/flow_best.pt", "/r/post/awr.pt"])
+    assert [p.name for p in out] == ["expert", "base_flow", "base_flow:run/flow_best", "awr"]
+    assert out[2].label == "Base Flow (run/flow_best)"

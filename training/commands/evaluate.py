@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     runner = RolloutRunner.for_dataset(root, cfg, args.scenes)
     tracker = runner.tracker
     policies = ([expert_policy()] if cfg.expert else []) + [load_policy(c, cfg.seed) for c in args.checkpoints]
+    policies = distinct_names(policies, [None] * cfg.expert + list(args.checkpoints))
     sources = {s: open_split(root, s, cfg.batch_size, shuffle=False)[1] for s in splits}
     to_world = default_to_world()
     results, per_task = [], {}
@@ -122,3 +123,22 @@ def run(args: argparse.Namespace) -> int:
     print(exec_table)
     print(f"written: {out / 'results.md'}, {out / 'results.csv'}, {out / 'rollouts.csv'}, " + ", ".join(str(p) for p in pngs))
     return 0
+
+
+def distinct_names(policies: list, paths: list) -> list:
+    """Policies that share a name (``flow.pt`` and ``flow_best.pt``, two runs' ``awr.pt``): every one
+    after the first gets the file's parent folder and stem in its name and label, so the table's rows
+    and the rollouts' ``method`` column stay apart (the first Base Flow stays the reference)."""
+    from dataclasses import replace
+
+    seen: set[str] = set()
+    out = []
+    for pol, path in zip(policies, paths):
+        first = pol.name not in seen
+        seen.add(pol.name)
+        if not first and path is not None:
+            tag = f"{Path(path).parent.name}/{Path(path).stem}"
+            pol = replace(pol, name=f"{pol.name}:{tag}", label=f"{pol.label} ({tag})")
+        out.append(pol)
+    return out
+
