@@ -94,7 +94,8 @@ def posttrain(method_name: str, cfg: TrainingConfig, flow_ckpt: str | Path, batc
 
     history: list[dict[str, float]] = []
     best_path = out_dir / f"{method_name}{BEST_SUFFIX}"
-    best = max((_rank(r) for r in curve.rows if r["step"] <= t_done), default=None) if best_path.is_file() else None
+    # a resumed run keeps competing with its own earlier points; a fresh one replaces any old best file
+    best = max((_rank(r) for r in curve.rows if r["step"] <= t_done), default=None) if resume and best_path.is_file() else None
 
     def evaluate(t: int, logs: dict[str, float]) -> None:
         nonlocal best
