@@ -167,3 +167,7 @@ def test_posttrain_keeps_the_curves_best_point_and_evaluation_acts_as_at_that_up
     batch = make_batch(4, seed=11)
     a = pol.act_local(batch)
     assert a.shape == (4, 50, 9) and torch.isfinite(a).all()
+    # a fresh run into the same folder never keeps the old run's best point
+    successes = iter([5.0, 1.0, 1.0, 1.0, 1.0])
+    posttrain("rlmm_flow", cfg, flow_ckpt, src, tmp_path, eval_hook=hook, progress=False, log=lambda s: None)
+    assert load_checkpoint(tmp_path / "rlmm_flow_best.pt")["state"]["step"] == 0
