@@ -219,7 +219,7 @@ class PlannerConfig(StrictConfig):
     # when that budget runs out: a second search that forbids cusps (a direction change is a
     # kink of the stored chunk, labelled non_smooth) with this many expansions, before the
     # grid fallback (0: off). Trades planning time for high-quality yield on start poses
-    # that face away from the goal in clutter (BENCHMARKS.md, issue 18, third session)
+    # that face away from the goal in clutter (BENCHMARKS.md, issue 18, fourth session)
     astar_cuspfree_expansions: int = 0
     # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
     # the back end shortens anyway
