@@ -13,6 +13,7 @@ import math
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -237,14 +238,12 @@ class ExpertPlanner:
         # optimizer then finds its own goal configuration. Guesses ending on the IK
         # configuration (its spheres may press 3 cm into the ESDF) took 4x the iterations
         _, pre = approach_segment(self._field, self.footprint, np.asarray(q_goal[:3], float))
-        res = hybrid_astar(self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
-                           max_expansions=self.cfg.astar_max_expansions, heuristic_weight=self.cfg.astar_heuristic_weight,
-                           switch_penalty=self.cfg.astar_switch_penalty, shot_every=self.cfg.astar_shot_every)  # fmt: skip
+        search = partial(hybrid_astar, self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
+                         heuristic_weight=self.cfg.astar_heuristic_weight, shot_every=self.cfg.astar_shot_every)  # fmt: skip
+        res = search(max_expansions=self.cfg.astar_max_expansions, switch_penalty=self.cfg.astar_switch_penalty)
         info = {"astar_expansions": res.expansions, "astar_reason": res.reason, "astar_cusps": res.cusps}
         if res.reason == "budget_grid_fallback" and self.cfg.astar_cuspfree_expansions > 0:
-            retry = hybrid_astar(self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
-                                 max_expansions=self.cfg.astar_cuspfree_expansions, heuristic_weight=self.cfg.astar_heuristic_weight,
-                                 switch_penalty=math.inf, shot_every=self.cfg.astar_shot_every)  # fmt: skip
+            retry = search(max_expansions=self.cfg.astar_cuspfree_expansions, switch_penalty=math.inf)  # cusps forbidden
             info.update(astar_cuspfree_expansions=retry.expansions, astar_cuspfree_reason=retry.reason)
             if retry.reason == "ok":
                 res = retry
