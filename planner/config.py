@@ -208,6 +208,11 @@ class PlannerConfig(StrictConfig):
     # except next to the guess's own cusps (backend/nlp.py constraint_bounds)
     keep_drive_direction: bool = True
     ipopt_print_level: int = 0  # 5 prints IPOPT's iteration log (debugging)
+    # IPOPT's mumps_scaling for the trajectory NLP: 0 (none) or MUMPS's own choices (77:
+    # automatic, IPOPT's default). The constraints are normalized already; without MUMPS's
+    # scaling the linear algebra costs ~25 % less per iteration for the same iterations
+    # (BENCHMARKS.md, issue 18)
+    mumps_scaling: int = 0
     weights: Weights = field(default_factory=Weights)
     converged: SolverOptions = field(default_factory=SolverOptions)
     relaxed: RelaxedMode = field(default_factory=RelaxedMode)
@@ -216,11 +221,13 @@ class PlannerConfig(StrictConfig):
     # searches past 300 expansions were mostly turn-arounds ending in a cusp, which the
     # chunk labels non-smooth anyway (docs/DECISIONS.md)
     astar_max_expansions: int = 300
-    # when that budget runs out: a second search that forbids cusps (a direction change is a
-    # kink of the stored chunk, labelled non_smooth) with this many expansions, before the
-    # grid fallback (0: off). Trades planning time for high-quality yield on start poses
-    # that face away from the goal in clutter (BENCHMARKS.md, issue 18, fourth session)
-    astar_cuspfree_expansions: int = 0
+    # when that search returns a path with a cusp or runs out of budget: a second search
+    # that forbids cusps (a change of drive direction is a kink of the stored chunk,
+    # labelled non_smooth), with this many expansions, before the cusp path or the grid
+    # fallback (0: off). Compiled (frontend/hybrid_astar.c) it costs 0.04-0.08 s mean on the
+    # tasks that need it and turns 39 of their 53 into cusp-free lattice paths on the 30
+    # paper scenes; the Python loop needs ~50x longer (BENCHMARKS.md, issue 18)
+    astar_cuspfree_expansions: int = 20000
     # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
     # the back end shortens anyway
     astar_heuristic_weight: float = 2.0
@@ -253,6 +260,8 @@ class PlannerConfig(StrictConfig):
         self.in_range("ik_seeds", "astar_max_expansions", lo=1)
         self.in_range("astar_heuristic_weight", lo=1.0)
         self.in_range("ipopt_print_level", lo=0, hi=12)
+        if self.mumps_scaling not in (-2, -1, 0, 1, 3, 4, 7, 8, 77):
+            raise PlannerUserError(f"planner.mumps_scaling must be one of IPOPT's values (0: none, 77: automatic, ...), got {self.mumps_scaling}")
 
 
 def from_dict(cls, data: dict[str, Any], where: str = "planner"):

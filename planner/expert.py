@@ -239,15 +239,16 @@ class ExpertPlanner:
         # configuration (its spheres may press 3 cm into the ESDF) took 4x the iterations
         _, pre = approach_segment(self._field, self.footprint, np.asarray(q_goal[:3], float))
         search = partial(hybrid_astar, self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
-                         heuristic_weight=self.cfg.astar_heuristic_weight, shot_every=self.cfg.astar_shot_every)  # fmt: skip
+                         heuristic_weight=self.cfg.astar_heuristic_weight, shot_every=self.cfg.astar_shot_every,
+                         native=None if self.cfg.backend == "auto" else self.cfg.backend == "native")  # fmt: skip
         res = search(max_expansions=self.cfg.astar_max_expansions, switch_penalty=self.cfg.astar_switch_penalty)
         info = {"astar_expansions": res.expansions, "astar_reason": res.reason, "astar_cusps": res.cusps}
-        if res.reason == "budget_grid_fallback" and self.cfg.astar_cuspfree_expansions > 0:
+        if (res.reason == "budget_grid_fallback" or res.cusps > 0) and self.cfg.astar_cuspfree_expansions > 0:
             retry = search(max_expansions=self.cfg.astar_cuspfree_expansions, switch_penalty=math.inf)  # cusps forbidden
             info.update(astar_cuspfree_expansions=retry.expansions, astar_cuspfree_reason=retry.reason)
             if retry.reason == "ok":
+                info.update(astar_first_reason=res.reason, astar_first_cusps=res.cusps, astar_reason="ok_cuspfree", astar_cusps=0)
                 res = retry
-                info.update(astar_reason="ok_cuspfree", astar_cusps=0)
         if res.path is None:
             return None, 0.0, f"astar_{res.reason}", info
         path = res.path.copy()

@@ -209,8 +209,9 @@ def frontend_breakdown(records: list[dict]) -> dict:
         if not a or a.get("astar_reason") is None:
             continue
         reason = a["astar_reason"]
+        retry_after = "a cusp" if a.get("astar_first_reason") == "ok" else "the budget"
         key = {"ok": "lattice path, no cusp" if not a.get("astar_cusps") else "lattice path with cusp(s)",
-               "ok_cuspfree": "cusp-free retry after the budget", "budget_grid_fallback": "budget spent: grid fallback"}.get(reason, reason)
+               "ok_cuspfree": f"cusp-free retry after {retry_after}", "budget_grid_fallback": "budget spent: grid fallback"}.get(reason, reason)
         groups.setdefault(key, []).append(a)
     out = {}
     for k, rows in groups.items():

@@ -105,6 +105,7 @@ def run_task(ctx: Context, scene, world, checker, task, planners: str) -> dict:
                     "backend_s": plan.solve_time_s, "cpu_s": cpu, "status": plan.status, "converged": bool(plan.success),
                     "iterations": plan.iterations, "astar_expansions": plan.info.get("astar_expansions"),
                     "astar_reason": plan.info.get("astar_reason"), "astar_cusps": plan.info.get("astar_cusps"),
+                    "astar_first_reason": plan.info.get("astar_first_reason"), "astar_first_cusps": plan.info.get("astar_first_cusps"),
                     "constraint_violation": float(plan.constraint_violation),
                     **judge(robot, world, checker, task, dense, plan.success)}  # fmt: skip
     if "b" in planners:

@@ -267,6 +267,7 @@ class TrajectoryNLP:
         return self.problem.solver({
             **extra,
             "ipopt.print_level": int(self.cfg.ipopt_print_level),
+            "ipopt.mumps_scaling": int(self.cfg.mumps_scaling),
             "ipopt.max_iter": int(max_iter),
             "ipopt.tol": float(tol),
             "ipopt.acceptable_tol": float(acceptable_tol),

@@ -177,6 +177,7 @@ def hybrid_astar(
     switch_penalty: float = 2.0,
     shot_every: int = 4,
     shot_step: float = 0.1,
+    native: bool | None = None,
 ) -> AStarResult:
     """Plan a forward/reverse arc path from ``start`` to ``goal`` (each [x, y, theta]).
 
@@ -185,7 +186,11 @@ def hybrid_astar(
     search tries an analytic expansion: a Dubins path to the goal itself, forward or
     backward, checked every ``shot_step`` m; the first collision-free one whose cost is within
     one turn-around of the obstacle-aware distance ends the search on the goal pose exactly
-    (``shot_every = 0`` disables them)."""
+    (``shot_every = 0`` disables them).
+
+    ``native``: run the search loop in C (``hybrid_astar.c``, about 50 times faster per
+    expansion), in Python (the reference), or (None) in C when a C compiler works. Both
+    loops perform the same operations in the same order."""
     start, goal = np.asarray(start, float), np.asarray(goal, float)
     if footprint.clearance(field, *start) < 0:
         return AStarResult(None, 0, "start_blocked")
@@ -195,6 +200,73 @@ def hybrid_astar(
     # the cost-to-go, and knows walls are walls)
     inscribed = float(np.abs(footprint.offsets[:, 1]).max())
     H = _dijkstra_heuristic(field, goal[:2], inscribed)
+    prims = _primitives(kappa_max, step, reverse_penalty, turn_penalty)
+    args = (field, footprint, H, start, goal, prims)
+    kw = dict(xy_tol=xy_tol, heading_tol=heading_tol, max_expansions=max_expansions, heading_bins=heading_bins,
+              heuristic_weight=heuristic_weight, switch_penalty=switch_penalty, shot_every=shot_every, shot_step=shot_step,
+              reverse_penalty=reverse_penalty, kappa_max=kappa_max)  # fmt: skip
+    if native is None:
+        from . import native_search
+
+        native = native_search.available()
+    if native:
+        from . import native_search
+
+        reason, expansions, chain, cusps, tail = native_search.search(*args, **kw)
+    else:
+        reason, expansions, chain, cusps, tail = _search_python(*args, **kw)
+    if reason == "ok":
+        path = chain
+        if tail is not None:
+            tail[:, 2] += np.round((path[-1, 2] - tail[0, 2]) / (2 * math.pi)) * 2 * math.pi
+            path = np.vstack([path, tail[1:]])
+        path[:, 2] = np.unwrap(path[:, 2])
+        return AStarResult(path, expansions, "ok", cusps)
+    if reason == "budget":
+        # the fallback follows a distance that keeps off obstacles where it can: the
+        # plain one hugs corners the box cannot turn around, and the optimizer then
+        # settled in collision (most collision defects of budget-limited searches)
+        Hc = _dijkstra_heuristic(field, goal[:2], inscribed, footprint.reach + footprint.required, FALLBACK_CROWDING)
+        fallback = grid_path(field, Hc, start, goal)
+        return AStarResult(fallback, expansions, "budget_grid_fallback" if fallback is not None else "budget")
+    return AStarResult(None, expansions, "no_path")
+
+
+@dataclass(frozen=True)
+class Primitives:
+    """The lattice's motion primitives: arcs of 5 curvatures, forward and reverse, each
+    sampled at ``n_sub`` points (local frame) for the footprint test."""
+
+    LX: np.ndarray  # [n_prims, n_sub] local x of each sample
+    LY: np.ndarray
+    LT: np.ndarray  # local heading change
+    costs: np.ndarray  # [n_prims] length (times the reverse penalty) plus the turn penalty
+    direction: np.ndarray  # [n_prims] +1 forward, -1 reverse
+
+
+def _primitives(kappa_max: float, step: float, reverse_penalty: float, turn_penalty: float, n_sub: int = 4) -> Primitives:
+    curv = np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) * kappa_max
+    locs, costs, dirs = [], [], []
+    for k in curv:
+        for direction in (1.0, -1.0):
+            s = np.linspace(step / n_sub, step, n_sub) * direction
+            if abs(k) < 1e-9:
+                loc = np.stack([s, np.zeros_like(s), np.zeros_like(s)], -1)
+            else:
+                loc = np.stack([np.sin(k * s) / k, (1 - np.cos(k * s)) / k, k * s], -1)
+            locs.append(loc)
+            costs.append(step * (reverse_penalty if direction < 0 else 1.0) + turn_penalty * abs(k) * step)
+            dirs.append(int(direction))
+    LX, LY, LT = (np.ascontiguousarray(np.stack([loc[:, a] for loc in locs])) for a in range(3))
+    return Primitives(LX, LY, LT, np.array(costs, float), np.array(dirs, np.int32))
+
+
+def _search_python(field: FloorField, footprint: Footprint, H: np.ndarray, start: np.ndarray, goal: np.ndarray,
+                   prims: Primitives, *, xy_tol: float, heading_tol: float, max_expansions: int, heading_bins: int,
+                   heuristic_weight: float, switch_penalty: float, shot_every: int, shot_step: float,
+                   reverse_penalty: float, kappa_max: float) -> tuple:  # fmt: skip
+    """The search loop (the reference for ``hybrid_astar.c``): (reason "ok" / "budget" /
+    "no_path", expansions, node chain ``[n, 3]`` or None, cusps, Dubins tail ``[m, 3]`` or None)."""
     res = field.resolution
     nx, ny = H.shape
 
@@ -205,28 +277,16 @@ def hybrid_astar(
             return math.inf
         return H[i, j]
 
-    curv = np.array([-1.0, -0.5, 0.0, 0.5, 1.0]) * kappa_max
-    prims = []  # (kappa, direction, [m,3] local samples, end pose, cost)
-    n_sub = 4
-    for k in curv:
-        for direction in (1.0, -1.0):
-            s = np.linspace(step / n_sub, step, n_sub) * direction
-            if abs(k) < 1e-9:
-                loc = np.stack([s, np.zeros_like(s), np.zeros_like(s)], -1)
-            else:
-                loc = np.stack([np.sin(k * s) / k, (1 - np.cos(k * s)) / k, k * s], -1)
-            cost = step * (reverse_penalty if direction < 0 else 1.0) + turn_penalty * abs(k) * step
-            prims.append((k, direction, loc, cost))
-    LX, LY, LT = (np.stack([pr[2][:, a] for pr in prims]) for a in range(3))  # [n_prims, n_sub]
-    costs = [pr[3] for pr in prims]
-    prim_dir = [int(pr[1]) for pr in prims]
+    LX, LY, LT = prims.LX, prims.LY, prims.LT  # [n_prims, n_sub]
+    costs = [float(c) for c in prims.costs]
+    prim_dir = [int(d) for d in prims.direction]
 
     def key(x, y, th):
         return (int(round(x / res / 2)), int(round(y / res / 2)), int(round((th % (2 * math.pi)) / (2 * math.pi) * heading_bins)) % heading_bins)
 
     def shot(pose, direction, hv):
         """A collision-free Dubins path from ``pose`` to the goal and its drive direction,
-        or (None, 0) (see docstring)."""
+        or (None, 0) (see ``hybrid_astar``)."""
         budget = (hv + math.pi / kappa_max + 0.5) * max(reverse_penalty, 1.0)  # may turn around once, no more
         cands = []
         for rev in (False, True):
@@ -266,21 +326,11 @@ def hybrid_astar(
                 chain.append(nodes[idx][0])
                 dirs.append(nodes[idx][3])
                 idx = nodes[idx][1]
-            path = np.array(chain[::-1])
             dirs = [d for d in dirs if d]
             cusps = sum(a != b for a, b in zip(dirs[:-1], dirs[1:]))
-            if tail is not None:  # a fresh array from DubinsPath.sample
-                tail[:, 2] += np.round((path[-1, 2] - tail[0, 2]) / (2 * math.pi)) * 2 * math.pi
-                path = np.vstack([path, tail[1:]])
-            path[:, 2] = np.unwrap(path[:, 2])
-            return AStarResult(path, expansions, "ok", cusps)
+            return "ok", expansions, np.array(chain[::-1]), cusps, tail
         if expansions > max_expansions:
-            # the fallback follows a distance that keeps off obstacles where it can: the
-            # plain one hugs corners the box cannot turn around, and the optimizer then
-            # settled in collision (most collision defects of budget-limited searches)
-            Hc = _dijkstra_heuristic(field, goal[:2], inscribed, footprint.reach + footprint.required, FALLBACK_CROWDING)
-            fallback = grid_path(field, Hc, start, goal)
-            return AStarResult(fallback, expansions, "budget_grid_fallback" if fallback is not None else "budget")
+            return "budget", expansions, None, 0, None
         # all primitives from this pose in one footprint query
         c, s_ = math.cos(pose[2]), math.sin(pose[2])
         wx = pose[0] + c * LX - s_ * LY  # [n_prims, n_sub]
@@ -300,7 +350,7 @@ def hybrid_astar(
             best_g[kk] = ng
             nodes.append((end, idx, ng, d_p))
             heapq.heappush(heap, (ng + heuristic_weight * hv, ng, len(nodes) - 1))
-    return AStarResult(None, expansions, "no_path")
+    return "no_path", expansions, None, 0, None
 
 
 def approach_segment(field: FloorField, footprint: Footprint, goal: np.ndarray, lengths: tuple[float, ...] = APPROACH_LENGTHS_M,

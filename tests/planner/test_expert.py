@@ -119,10 +119,11 @@ def test_two_scenes_planned_alternately_give_the_plans_of_each_alone(planner, pr
         np.testing.assert_array_equal(q(pl, scene, task), want)
 
 
-def test_a_spent_lattice_budget_retries_without_cusps_before_the_grid_fallback(robot, proc_scene, solved, monkeypatch):
-    """With ``astar_cuspfree_expansions`` the front end, when hybrid A* falls back to the grid
-    path, searches again with cusps forbidden and plans from that path when it finds one; off (0),
-    the grid path is the guess."""
+@pytest.mark.parametrize("first", ["budget_grid_fallback", "cusp"])
+def test_a_spent_budget_or_a_cusp_retries_without_cusps(robot, proc_scene, solved, monkeypatch, first):
+    """When hybrid A* falls back to the grid path, or returns a path with a cusp, the front
+    end searches again with cusps forbidden (``astar_cuspfree_expansions``, on by default) and
+    plans from that path when it finds one; off (0), the first result is the guess."""
     import math
 
     import planner.expert as E
@@ -131,19 +132,25 @@ def test_a_spent_lattice_budget_retries_without_cusps_before_the_grid_fallback(r
     task, _ = solved[0]
     real, calls = E.hybrid_astar, []
 
-    def spent_first(*a, **k):
+    def first_fails(*a, **k):
         calls.append(k)
         res = real(*a, **k)
-        if len(calls) == 1:  # the first search "runs out": its path stands in for the grid fallback
+        if len(calls) == 1:  # the first search "runs out" or "has a cusp": its path stands in
+            if first == "cusp":
+                return AStarResult(res.path, res.expansions, "ok", cusps=1)
             return AStarResult(res.path, k["max_expansions"] + 1, "budget_grid_fallback")
         return res
 
-    monkeypatch.setattr(E, "hybrid_astar", spent_first)
-    p = ExpertPlanner(robot, PlannerConfig(astar_cuspfree_expansions=2000))
+    monkeypatch.setattr(E, "hybrid_astar", first_fails)
+    p = ExpertPlanner(robot)
+    assert p.cfg.astar_cuspfree_expansions == 20000
     guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
     assert reason == "ok" and guess is not None and len(calls) == 2
-    assert calls[1]["switch_penalty"] == math.inf and calls[1]["max_expansions"] == 2000
+    assert calls[1]["switch_penalty"] == math.inf and calls[1]["max_expansions"] == 20000
     assert info["astar_reason"] == "ok_cuspfree" and info["astar_cusps"] == 0 and info["astar_cuspfree_reason"] == "ok"
+    assert info["astar_first_reason"] == ("ok" if first == "cusp" else first)
     calls.clear()
-    _, _, _, info = ExpertPlanner(robot).front_end(proc_scene, task, np.random.default_rng(task.seed))  # off by default
-    assert len(calls) == 1 and info["astar_reason"] == "budget_grid_fallback"
+    off = ExpertPlanner(robot, PlannerConfig(astar_cuspfree_expansions=0))
+    _, _, _, info = off.front_end(proc_scene, task, np.random.default_rng(task.seed))
+    assert len(calls) == 1 and info["astar_reason"] == ("ok" if first == "cusp" else first)
+    assert info["astar_cusps"] == (1 if first == "cusp" else 0)

@@ -132,6 +132,40 @@ def test_hybrid_astar_counts_the_cusps_of_its_path():
             assert r.cusps == want
 
 
+@pytest.mark.skipif(not __import__("planner.frontend.native_search", fromlist=["x"]).available(), reason="no C compiler")
+def test_compiled_search_loop_equals_the_python_reference():
+    """``hybrid_astar.c`` against ``_search_python`` (the reference) on random start / goal
+    poses in procedural rooms, with cusps allowed and forbidden and a budget that runs out:
+    the same outcome, expansions, cusps and path on every query."""
+    from datagen.scenes import generate
+    from planner.expert import FLOOR_BAND
+
+    fp = Footprint.for_box(0.685, 0.57)
+    rng = np.random.default_rng(11)
+    outcomes = set()
+    for seed in (0, 7):
+        scene = generate(seed)
+        field = FloorField.from_floor_grid(scene.floor, FLOOR_BAND)
+        lo = field.origin
+        hi = field.origin + field.resolution * (np.array(field.dist.shape) - 1)
+        n = 0
+        while n < 12:
+            a, b = rng.uniform([*lo, -np.pi], [*hi, np.pi]), rng.uniform([*lo, -np.pi], [*hi, np.pi])
+            if min(fp.clearance(field, *a), fp.clearance(field, *b)) < 0:
+                continue
+            n += 1
+            for switch, budget in ((2.0, 300), (math.inf, 1500), (2.0, 15)):
+                kw = dict(kappa_max=2.0, heuristic_weight=2.0, switch_penalty=switch, max_expansions=budget)
+                py = hybrid_astar(field, fp, a, b, native=False, **kw)
+                c = hybrid_astar(field, fp, a, b, native=True, **kw)
+                outcomes.add(py.reason)
+                assert (c.reason, c.expansions, c.cusps) == (py.reason, py.expansions, py.cusps)
+                assert (c.path is None) == (py.path is None)
+                if py.path is not None:
+                    assert c.path.shape == py.path.shape and np.abs(c.path - py.path).max() < 1e-9
+    assert {"ok", "budget_grid_fallback"} <= outcomes  # both ends of the search were compared
+
+
 def test_budget_fallback_keeps_off_obstacles_where_a_wider_passage_exists():
     """A 1 m thick wall with two openings: a 0.7 m one straight ahead (just wider than the
     base) and a 1.6 m one 1.6 m aside. The plain distance squeezes through the narrow one;
