@@ -199,11 +199,14 @@ class PlannerConfig(StrictConfig):
     # constraints; planner/backend/gauss_newton.py), compiled back end only (the interpreted
     # one always uses L-BFGS); "limited-memory": IPOPT's L-BFGS (~4x the iterations)
     hessian: str = "gauss-newton"
-    # Levenberg-Marquardt damping added to the Gauss-Newton model (times IPOPT's objective
-    # factor): it shortens the first, long Newton steps, which otherwise can carry the base
-    # across a thin obstacle into a local minimum inside it (7 of 100 benchmark plans at 0;
-    # none of those 7 at 10). It changes the steps, not the solution.
-    gn_damping: float = 10.0
+    # Levenberg-Marquardt damping added to the Gauss-Newton model of converged solves (times
+    # IPOPT's objective factor; relaxed solves use L-BFGS): it shortens the first, long Newton
+    # steps, which otherwise can carry the base across a thin obstacle into a local minimum
+    # inside it (7 of 100 benchmark plans at 0; none of those 7 at 10). A constant damping
+    # also makes the last iterations converge linearly: 10 -> 1 cut the median IPOPT
+    # iterations 27 -> 19 and the median plan 0.110 -> 0.080 s, with as many high-quality
+    # plans and no more collisions, on two task sets (BENCHMARKS.md, issue 18, fifth session)
+    gn_damping: float = 1.0
     # each base segment keeps the front-end guess's drive direction (forward or reverse),
     # except next to the guess's own cusps (backend/nlp.py constraint_bounds)
     keep_drive_direction: bool = True
