@@ -433,18 +433,18 @@ EXPORT int rlmm_hybrid_astar(const double* dist, long nx, long ny, double ox, do
     }
     double c = cos(nd.th), s_ = sin(nd.th);
     for (long p = 0; p < n_prims; ++p) {
-      int free = 1;
+      int clear = 1;
       for (long k = 0; k < n_sub; ++k) {
         long e = p * n_sub + k;
         wx[e] = nd.x + c * LX[e] - s_ * LY[e];
         wy[e] = nd.y + s_ * LX[e] + c * LY[e];
         wt[e] = nd.th + LT[e];
       }
-      for (long k = 0; k < n_sub && free; ++k) {
+      for (long k = 0; k < n_sub && clear; ++k) {
         long e = p * n_sub + k;
-        free = foot_free(&F, &P, wx[e], wy[e], wt[e]);
+        clear = foot_free(&F, &P, wx[e], wy[e], wt[e]);
       }
-      if (!free) continue;
+      if (!clear) continue;
       long e = p * n_sub + n_sub - 1;
       double ex = wx[e], ey = wy[e], et = wt[e];
       long kk;
