@@ -18,7 +18,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 
@@ -261,6 +261,15 @@ def _primitives(kappa_max: float, step: float, reverse_penalty: float, turn_pena
     return Primitives(LX, LY, LT, np.array(costs, float), np.array(dirs, np.int32))
 
 
+def heuristic_at(field: FloorField, H: np.ndarray, x: float, y: float) -> float:
+    """The heuristic grid's value at the cell nearest (x, y) (inf off the grid)."""
+    i = int(round((x - field.origin[0]) / field.resolution))
+    j = int(round((y - field.origin[1]) / field.resolution))
+    if not (0 <= i < H.shape[0] and 0 <= j < H.shape[1]):
+        return math.inf
+    return float(H[i, j])
+
+
 def _search_python(field: FloorField, footprint: Footprint, H: np.ndarray, start: np.ndarray, goal: np.ndarray,
                    prims: Primitives, *, xy_tol: float, heading_tol: float, max_expansions: int, heading_bins: int,
                    heuristic_weight: float, switch_penalty: float, shot_every: int, shot_step: float,
@@ -268,15 +277,7 @@ def _search_python(field: FloorField, footprint: Footprint, H: np.ndarray, start
     """The search loop (the reference for ``hybrid_astar.c``): (reason "ok" / "budget" /
     "no_path", expansions, node chain ``[n, 3]`` or None, cusps, Dubins tail ``[m, 3]`` or None)."""
     res = field.resolution
-    nx, ny = H.shape
-
-    def h(x, y):
-        i = int(round((x - field.origin[0]) / res))
-        j = int(round((y - field.origin[1]) / res))
-        if not (0 <= i < nx and 0 <= j < ny):
-            return math.inf
-        return H[i, j]
-
+    h = partial(heuristic_at, field, H)
     LX, LY, LT = prims.LX, prims.LY, prims.LT  # [n_prims, n_sub]
     costs = [float(c) for c in prims.costs]
     prim_dir = [int(d) for d in prims.direction]

@@ -67,7 +67,7 @@ def search(field, footprint, H, start, goal, prims, *, xy_tol: float, heading_to
            heading_bins: int, heuristic_weight: float, switch_penalty: float, shot_every: int, shot_step: float,
            reverse_penalty: float, kappa_max: float) -> tuple:  # fmt: skip
     """``hybrid_astar._search_python``'s contract, in C."""
-    from .hybrid_astar import SHOT_MARGIN_M, SHOT_NEAR_GOAL_M, SHOT_RANGE_M
+    from .hybrid_astar import SHOT_MARGIN_M, SHOT_NEAR_GOAL_M, SHOT_RANGE_M, heuristic_at
 
     lib = _library()
     dist = np.ascontiguousarray(field.dist, dtype=np.float64)
@@ -86,7 +86,7 @@ def search(field, footprint, H, start, goal, prims, *, xy_tol: float, heading_to
     # a node chain visits each expanded node once (its ancestors were all expanded); a
     # Dubins tail is no longer than the first shot's budget (or the longest Dubins word)
     chain = np.empty((max_expansions + 2, 3))
-    h0 = _heuristic_at(field, Hc, start)
+    h0 = heuristic_at(field, Hc, start[0], start[1])
     r = 1.0 / kappa_max
     budget = (max(h0, SHOT_RANGE_M) + math.pi * r + 0.5) * max(reverse_penalty, 1.0)
     if not math.isfinite(budget):
@@ -109,10 +109,3 @@ def search(field, footprint, H, start, goal, prims, *, xy_tol: float, heading_to
     t = tail[: out[3]].copy() if out[3] > 0 else None
     return "ok", expansions, chain[: out[1]].copy(), int(out[2]), t
 
-
-def _heuristic_at(field, H: np.ndarray, xy) -> float:
-    i = int(round((xy[0] - field.origin[0]) / field.resolution))
-    j = int(round((xy[1] - field.origin[1]) / field.resolution))
-    if 0 <= i < H.shape[0] and 0 <= j < H.shape[1]:
-        return float(H[i, j])
-    return math.inf
