@@ -240,14 +240,26 @@ def _tf_template(frames: tuple) -> str:
 
 def tf_message(T_chain: np.ndarray, frames: tuple, t: int) -> bytes:
     """The /tf JSON for one waypoint: ``T_chain`` [B, 4, 4] as ``chain_transforms`` gives."""
+    return tf_messages(np.asarray(T_chain)[None], frames, [t])[0]
+
+
+def tf_messages(T_chain: np.ndarray, frames: tuple, times: Sequence[int]) -> list[bytes]:
+    """``tf_message`` for every waypoint of an episode: ``T_chain`` [H, B, 4, 4], one time
+    each. The quaternions of all H x B transforms in one call: one call per waypoint made
+    them 60 % of an MCAP shard's writing time."""
     T = np.asarray(T_chain, np.float64)
-    vals = np.concatenate([np.broadcast_to([t // 1_000_000_000, t % 1_000_000_000], (len(frames), 2)),
-                           T[:, :3, 3], quat_xyzw(T[:, :3, :3])], axis=1)
-    flat = vals.tolist()
-    args = []
-    for r in flat:
-        args += [int(r[0]), int(r[1]), *r[2:]]
-    return (_tf_template(tuple(frames)) % tuple(args)).encode()
+    H, B = T.shape[:2]
+    t = np.asarray(times, np.int64)
+    stamp = np.broadcast_to(np.stack([t // 1_000_000_000, t % 1_000_000_000], -1)[:, None, :], (H, B, 2))
+    vals = np.concatenate([stamp, T[..., :3, 3], quat_xyzw(T[..., :3, :3])], axis=-1).tolist()
+    template = _tf_template(tuple(frames))
+    out = []
+    for per_body in vals:
+        args = []
+        for r in per_body:
+            args += [int(r[0]), int(r[1]), *r[2:]]
+        out.append((template % tuple(args)).encode())
+    return out
 
 
 def _base_tf(q: np.ndarray, t: int) -> dict:
@@ -256,18 +268,24 @@ def _base_tf(q: np.ndarray, t: int) -> dict:
     return {"transforms": [tf]}
 
 
-def _framed_spheres_update(model: SphereModel, t: int) -> dict:
-    """One entity per body, frame-locked to that body's frame, holding its spheres."""
+def _n_bodies_with_spheres(model: SphereModel) -> int:
+    return len(set(np.asarray(model.body).tolist()))
+
+
+def _framed_spheres_template(model: SphereModel) -> str:
+    """``%`` template of ``_framed_spheres_update``'s JSON: the same for every episode but
+    for its timestamps (sec, nsec per entity), so a shard builds it once."""
     ents = []
     for b, name in enumerate(model.body_names):
         sel = np.flatnonzero(np.asarray(model.body) == b)
         if not sel.size:
             continue
-        ents.append({"timestamp": _time(t), "frame_id": name, "id": f"robot/{name}", "lifetime": {"sec": 0, "nsec": 0},
-                     "frame_locked": True, "metadata": [],
+        ents.append({"timestamp": {"sec": "@D@", "nsec": "@D@"}, "frame_id": name, "id": f"robot/{name}",
+                     "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True, "metadata": [],
                      "spheres": [{"pose": _pose(model.center_local[j]), "size": _v3([2 * model.radii[j]] * 3),
                                   "color": _color((0.2, 0.5, 1.0), 0.6)} for j in sel]})
-    return {"deletions": [], "entities": ents}
+    text = json.dumps({"deletions": [], "entities": ents}, separators=(",", ":")).replace("%", "%%")
+    return text.replace('"@D@"', "%d")
 
 
 def episode_metadata(row: dict) -> dict[str, str]:
@@ -309,6 +327,7 @@ def write_mcap(path: Path, table: pa.Table, scenes: dict[str, dict], dims: dict[
                                    "waypoint_dt_s": str(WAYPOINT_DT_NS / 1e9), "rows": str(table.num_rows),
                                    "point_grid_m": repr(POINT_GRID_M), "scene_point_stride": str(stride)})
         current_scene = None
+        framed = None  # the robot's frame-locked spheres: one template per shard
         for i, row in enumerate(meta_cols):
             t = episode_time_ns(i, H)
             if row["scene_id"] != current_scene and row["scene_id"] in scenes:
@@ -327,15 +346,18 @@ def write_mcap(path: Path, table: pa.Table, scenes: dict[str, dict], dims: dict[
                 centers = np.asarray(sphere_centers[i])
             elif spheres is not None and spheres.framed:
                 chain = chain_transforms(spheres.body_poses(q))
-                emit("/robot", _framed_spheres_update(spheres, t), t)
+                if framed is None:
+                    framed = _framed_spheres_template(spheres), _n_bodies_with_spheres(spheres)
+                emit("/robot", (framed[0] % ((t // 1_000_000_000, t % 1_000_000_000) * framed[1])).encode(), t)
             elif spheres is not None:
                 centers = np.asarray(spheres.centers(q))
             if centers is not None:
                 radii = spheres.radii if spheres else np.full(centers.shape[1], 0.05)
+            tfs = tf_messages(chain, spheres.body_names, [t + k * WAYPOINT_DT_NS for k in range(H)]) if chain is not None else None
             for k in range(H):
                 tk = t + k * WAYPOINT_DT_NS
-                if chain is not None:
-                    emit("/tf", tf_message(chain[k], spheres.body_names, tk), tk)
+                if tfs is not None:
+                    emit("/tf", tfs[k], tk)
                 else:
                     emit("/tf", _base_tf(q[k], tk), tk)
                 if centers is not None:

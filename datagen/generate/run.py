@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import errno
 import json
+import multiprocessing as mp
 import os
 import shutil
 import time
@@ -35,7 +36,7 @@ import pyarrow as pa
 from datagen.dataset.layout import MANIFEST_PATH, SPLITS, atomic_path, read_json, write_json
 from datagen.errors import DatagenError
 from datagen.generate.config import STREAM_SPLIT, STREAMS, Pipeline
-from datagen.generate.executors import make_executor, n_workers
+from datagen.generate.executors import make_executor, n_workers, worker_env
 from datagen.generate.units import SceneRef, StreamState, Unit, make_streams
 from datagen.generate.worker import read_unit_meta, read_unit_table
 
@@ -150,11 +151,45 @@ def _scene_entry(scene) -> dict:
             "triangles": tris, "info_json": json.dumps(info, sort_keys=True)}
 
 
+#: below this many scenes to make, starting processes costs more than it saves
+PARALLEL_SCENES_MIN = 4
+
+
+def _make_scene(seed: int, cfg, store_root: Path) -> dict:
+    """Generate one procedural scene into the store; its scene-table entry."""
+    from datagen.scenes.procedural import generate as gen_scene
+    from datagen.scenes.store import SceneStore
+
+    scene = gen_scene(seed, cfg)
+    SceneStore(store_root).save(scene)
+    return _scene_entry(scene)
+
+
+def _generate_scenes(seeds: list[int], cfg, store_root: Path, workers: int):
+    """``(seed, entry)`` for every seed, as each scene is saved. On the workers' cores: made
+    one after another in the driver, the paper's 60 scenes kept one core idle for ~70 s
+    before the first work unit. A scene depends on its seed alone, so where it is made does
+    not change it."""
+    if workers < 2 or len(seeds) < PARALLEL_SCENES_MIN:
+        for seed in seeds:
+            yield seed, _make_scene(seed, cfg, store_root)
+        return
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    os.environ.update(worker_env())  # spawn children copy the environment (thread limits)
+    pool = ProcessPoolExecutor(min(workers, len(seeds)), mp_context=mp.get_context("spawn"))
+    try:
+        futs = {pool.submit(_make_scene, seed, cfg, store_root): seed for seed in seeds}
+        for fut in as_completed(futs):
+            yield futs[fut], fut.result()
+    finally:  # an error (or Ctrl-C) stops the scenes not yet begun
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def make_scenes(pipeline: Pipeline, work: Path, timer: dict) -> tuple[list[SceneRef], list[SceneRef], list[dict], list[SceneRef]]:
     """Generate (or find) the train and unseen scenes and import the real maps
     (``real.py``); returns train, unseen refs, table entries and real refs."""
     from datagen.generate.real import import_real_scenes, table_order
-    from datagen.scenes.procedural import generate as gen_scene
     from datagen.scenes.store import SceneStore, scene_seeds
 
     t0 = time.perf_counter()
@@ -164,15 +199,13 @@ def make_scenes(pipeline: Pipeline, work: Path, timer: dict) -> tuple[list[Scene
     table = read_json(table_path) if table_path.exists() else {}
     refs: dict[str, list[SceneRef]] = {"train": [], "unseen": []}
     cfg = pipeline.scene_config()
-    for kind, count in (("train", g.scenes), ("unseen", g.n_unseen_scenes)):
-        for i, seed in enumerate(scene_seeds(kind, count, g.seed)):
-            key = str(seed)
-            if key not in table or table[key]["scene_id"] not in store:
-                scene = gen_scene(seed, cfg)
-                store.save(scene)
-                table[key] = _scene_entry(scene)
-                write_json(table_path, table)
-            refs[kind].append(SceneRef(i, table[key]["scene_id"], seed, kind))
+    seeds = {kind: scene_seeds(kind, count, g.seed) for kind, count in (("train", g.scenes), ("unseen", g.n_unseen_scenes))}
+    missing = [sd for kind in seeds for sd in seeds[kind] if str(sd) not in table or table[str(sd)]["scene_id"] not in store]
+    for seed, entry in _generate_scenes(missing, cfg, store.root, n_workers(g.workers)):
+        table[str(seed)] = entry
+        write_json(table_path, table)  # after each scene: a resumed run regenerates none it has
+    for kind, kind_seeds in seeds.items():
+        refs[kind] = [SceneRef(i, table[str(seed)]["scene_id"], seed, kind) for i, seed in enumerate(kind_seeds)]
     refs["real"] = import_real_scenes(pipeline, store, table, table_path, _scene_entry)
     ids = [r.scene_id for rs in refs.values() for r in rs]
     if len(set(ids)) != len(ids):

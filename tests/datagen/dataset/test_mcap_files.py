@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 import planner.robot.kinematics as K
 from datagen.dataset.layout import read_json
 from datagen.dataset.mcap_writer import (POINT_GRID_M, SphereModel, chain_transforms, quat_xyzw, spheres_message,
-                                         tf_message, write_mcap)
+                                         tf_message, tf_messages, write_mcap)
 from datagen.dataset.schema import rows_to_table
 from datagen.dataset.synthetic import fake_sphere_centers, make_synthetic_rows, synthetic_scenes
 from planner.robot import load_robot
@@ -167,3 +167,11 @@ def test_templated_json_equals_json_dumps():
         np.testing.assert_allclose(_compose(tf, name), Tw, atol=1e-3)
     q = quat_xyzw(T[:, :3, :3])
     np.testing.assert_allclose(Rotation.from_quat(q).as_matrix(), T[:, :3, :3], atol=1e-12)
+    # an episode's /tf messages in one batch are the per-waypoint messages, byte for byte
+    Th = np.tile(np.eye(4), (4, 3, 1, 1))
+    Th[..., :3, :3] = Rotation.random(12, random_state=3).as_matrix().reshape(4, 3, 3, 3)
+    Th[..., :3, 3] = rng.normal(0, 1, (4, 3, 3))
+    times = [5, 1_000_000_007, 2_500_000_000, 3_000_000_001]
+    chain = chain_transforms(Th)
+    assert tf_messages(chain, ("a", "b", "c"), times) == [tf_message(chain[k], ("a", "b", "c"), t) for k, t in enumerate(times)]
+    assert json.loads(tf_messages(chain, ("a", "b", "c"), times)[1])["transforms"][2]["timestamp"] == {"sec": 1, "nsec": 7}

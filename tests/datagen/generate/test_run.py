@@ -262,3 +262,19 @@ def test_one_time_setup_is_not_charged_to_the_first_task(tmp_path):
     rep = generate(load_pipeline(p), tmp_path / "ds", progress=False)
     assert "timeout" not in rep.status, rep.status
     assert rep.stage_s["scenes"] > 0.5  # the setup ran, outside the deadlines
+
+
+def test_scenes_made_on_two_processes_equal_those_made_in_the_driver(tmp_path):
+    from datagen.generate.run import PARALLEL_SCENES_MIN, _generate_scenes
+    from datagen.scenes.store import SceneStore
+
+    cfg = load_pipeline("tiny").scene_config()
+    seeds = [11, 12, 13, 14][:max(PARALLEL_SCENES_MIN, 4)]
+    serial = dict(_generate_scenes(seeds, cfg, tmp_path / "a", workers=1))
+    parallel = dict(_generate_scenes(seeds, cfg, tmp_path / "b", workers=2))
+    assert sorted(parallel) == sorted(serial) == sorted(seeds)
+    assert parallel == serial  # the table entries: furniture, bounds, pieces digest
+    a, b = SceneStore(tmp_path / "a"), SceneStore(tmp_path / "b")
+    assert a.ids() == b.ids() and len(a.ids()) == len(seeds)
+    for sid in a.ids():
+        assert np.array_equal(a.load(sid).esdf.values, b.load(sid).esdf.values)
