@@ -132,6 +132,16 @@ class DatasetWriter:
         if self.root.exists() and any(self.root.iterdir()):
             raise DatagenError(f"{self.root} exists and is not a dataset of this writer; use a new output directory")
 
+    def begin(self) -> None:
+        """Mark the dataset as being written (before the first shard; again is harmless):
+        a finished dataset loses its manifest, and the progress file records whose data
+        this is, so other writers of the same run (one per split, in other processes) and a
+        resumed run recognize it."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        (self.root / MANIFEST_PATH).unlink(missing_ok=True)  # changing data: no longer a finished dataset
+        if not (self.root / PROGRESS_PATH).exists():
+            write_json(self.root / PROGRESS_PATH, self._ident)
+
     def write_shard(self, split: str, shard_index: int, rows: list[dict[str, Any]] | pa.Table,
                     sphere_centers: Sequence[np.ndarray] | None = None) -> int:
         """Write (or rewrite, idempotently) shard ``shard_index`` of ``split``; returns its rows.
@@ -156,10 +166,7 @@ class DatasetWriter:
             raise DatagenError(f"rows refer to scenes not in the scene table: {unknown[:5]}")
         if sphere_centers is not None and (self.spheres is None or len(sphere_centers) != table.num_rows):
             raise DatagenError("sphere_centers needs spheres= (for the radii) and one [H, S, 3] array per row")
-        self.root.mkdir(parents=True, exist_ok=True)
-        (self.root / MANIFEST_PATH).unlink(missing_ok=True)  # changing data: no longer a finished dataset
-        if not (self.root / PROGRESS_PATH).exists():
-            write_json(self.root / PROGRESS_PATH, self._ident)
+        self.begin()
         write_parquet(self.root / parquet_path(split, shard_index), table, self.options)
         if self.options.write_mcap:
             write_mcap(self.root / mcap_path(split, shard_index), table, self.scenes, self.dims,

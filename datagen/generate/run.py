@@ -341,18 +341,15 @@ def _shard_tables(pipeline: Pipeline, streams: list[StreamState], work: Path, sp
         yield pa.concat_tables(buf)
 
 
-def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Path, scene_entries: list[dict],
-             report: RunReport) -> dict:
-    """Shards, scenes and the manifest from the committed units (idempotent)."""
-    from datagen.dataset.layout import mcap_path, parquet_path
+def _dataset_writer(pipeline: Pipeline, streams: list[StreamState], out: Path, scene_entries: list[dict], labels: bool = True):
+    """The run's ``DatasetWriter`` (the same in the driver and in a split-writing process)."""
     from datagen.dataset.manifest import robot_info_from_file
-    from planner.quality import labels_manifest_entry
     from datagen.dataset.mcap_writer import SphereModel
     from datagen.dataset.writer import DatasetWriter, WriteOptions
+    from planner.quality import labels_manifest_entry
     from planner.robot import load_robot
     from planner.robot.model import robot_file
 
-    t0 = time.perf_counter()
     g = pipeline.generate
     robot = load_robot()
     seeds = {"run_seed": g.seed, "train_scene_seeds": [e["seed"] for e in scene_entries if e["scene_id"] in
@@ -363,21 +360,60 @@ def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Pa
                              for e in scene_entries if "sha256" in e],
              "task_seed_rule": "numpy SeedSequence(run_seed, spawn_key=(stream index in "
                                f"{list(STREAMS)}, scene index in its set, candidate index)); spawn(3) -> task, plan, observation"}
-    writer = DatasetWriter(out, pipeline.identity(), robot_info_from_file(robot_file()), scene_entries, dims={"H": g.horizon},
-                           seeds=seeds, spheres=SphereModel.from_robot(robot),
-                           options=WriteOptions(max_shard_rows=max(g.rows_per_shard, 64), row_group_rows=min(64, g.rows_per_shard),
-                                                write_mcap=g.write_mcap),
-                           labels=labels_manifest_entry(robot) if g.labeller == "planner.quality:label" else None)
-    for split in SPLITS:
-        if split == "real" and not any(st.stream == "real" for st in streams):
-            continue  # no real maps: no real split (and none reported)
-        n = 0
-        for k, table in enumerate(_shard_tables(pipeline, streams, work, split)):
-            have = (out / parquet_path(split, k)).exists() and (not g.write_mcap or (out / mcap_path(split, k)).exists())
-            if not have:  # a shard index always gets the same rows: an existing one is final
-                writer.write_shard(split, k, table)
-            n += table.num_rows
-        report.rows[split] = n
+    return DatasetWriter(out, pipeline.identity(), robot_info_from_file(robot_file()), scene_entries, dims={"H": g.horizon},
+                         seeds=seeds, spheres=SphereModel.from_robot(robot),
+                         options=WriteOptions(max_shard_rows=max(g.rows_per_shard, 64), row_group_rows=min(64, g.rows_per_shard),
+                                              write_mcap=g.write_mcap),
+                         labels=labels_manifest_entry(robot) if labels and g.labeller == "planner.quality:label" else None)
+
+
+def _write_split(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Path, scene_entries: list[dict],
+                 split: str, writer=None) -> int:
+    """Write the shards of one split that are not there yet; its row count."""
+    from datagen.dataset.layout import mcap_path, parquet_path
+
+    g = pipeline.generate
+    writer = writer if writer is not None else _dataset_writer(pipeline, streams, out, scene_entries, labels=False)
+    n = 0
+    for k, table in enumerate(_shard_tables(pipeline, streams, work, split)):
+        have = (out / parquet_path(split, k)).exists() and (not g.write_mcap or (out / mcap_path(split, k)).exists())
+        if not have:  # a shard index always gets the same rows: an existing one is final
+            writer.write_shard(split, k, table)
+        n += table.num_rows
+    return n
+
+
+#: fewer rows than this are written in the driver: a process costs seconds to start
+PARALLEL_ASSEMBLE_MIN_ROWS = 4096
+
+
+def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Path, scene_entries: list[dict],
+             report: RunReport) -> dict:
+    """Shards, scenes and the manifest from the committed units (idempotent).
+
+    The splits are written on the workers' cores when the run is large: in the driver alone,
+    the paper run's shards (mostly their MCAP files) kept one core idle at its end."""
+    t0 = time.perf_counter()
+    writer = _dataset_writer(pipeline, streams, out, scene_entries)
+    writer.begin()  # before any other process opens the dataset: they find its progress file
+    splits = [s for s in SPLITS if s != "real" or any(st.stream == "real" for st in streams)]  # no maps: no real split
+    quota = {s: sum(st.quota for st in streams if STREAM_SPLIT[st.stream] == s) for s in splits}
+    workers = min(n_workers(pipeline.generate.workers), len(splits))
+    if workers >= 2 and sum(quota.values()) >= PARALLEL_ASSEMBLE_MIN_ROWS:
+        from concurrent.futures import ProcessPoolExecutor
+
+        os.environ.update(worker_env())
+        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+        try:  # the largest splits first, so the two processes end together
+            futs = {s: pool.submit(_write_split, pipeline, streams, work, out, scene_entries, s)
+                    for s in sorted(splits, key=lambda s: -quota[s])}
+            for s in splits:
+                report.rows[s] = futs[s].result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    else:
+        for s in splits:
+            report.rows[s] = _write_split(pipeline, streams, work, out, scene_entries, s, writer)
     # the scene store, so evaluation finds <dataset>/scenes (copied whole, each scene atomically)
     src, dst = work / SCENES_DIR, out / SCENES_DIR
     for e in scene_entries:

@@ -15,7 +15,6 @@ marker is only a shortcut; a worker that misses a library still builds it.
 from __future__ import annotations
 
 import logging
-import resource
 import sys
 import threading
 import time
@@ -53,7 +52,9 @@ class PlannerWarmup:
             lg.addHandler(self._handler)
             self._level = lg.level
             lg.setLevel(logging.INFO)
-        self._t0, self._cc0 = time.perf_counter(), _children_cpu_s()
+        from planner.backend.native import compiler_cpu_s
+
+        self._t0, self._cc0, self._t_done = time.perf_counter(), compiler_cpu_s(), None
         self._thread = threading.Thread(target=self._build, name="planner-warmup", daemon=True)
         self._thread.start()
         return self
@@ -68,13 +69,17 @@ class PlannerWarmup:
                 part.problem.wait()
         except BaseException as e:  # noqa: BLE001 - re-raised in finish(), on the main thread
             self._error = e
+        finally:  # when the libraries were ready, not when the scenes were (finish's caller)
+            self._t_done = time.perf_counter()
 
     def finish(self) -> float | None:
         if self._thread is None:
             return None
+        from planner.backend.native import compiler_cpu_s
+
         self._thread.join()
-        self.seconds = time.perf_counter() - self._t0
-        self.compile_cpu_s = _children_cpu_s() - self._cc0
+        self.seconds = (self._t_done or time.perf_counter()) - self._t0
+        self.compile_cpu_s = compiler_cpu_s() - self._cc0
         if self._handler is not None and self.compile_cpu_s > 1.0:
             print(f"planner ready after {self.seconds:.0f} s ({self.compile_cpu_s:.0f} CPU-seconds of C compilers)", file=sys.stderr)
         if self._handler is not None:
@@ -94,12 +99,6 @@ class PlannerWarmup:
         except OSError:  # a read-only cache: the workers find the libraries all the same
             pass
         return self.seconds
-
-
-def _children_cpu_s() -> float:
-    """CPU seconds of this process's finished child processes (the C compilers)."""
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
 
 
 def _marker(pipeline, code: str):

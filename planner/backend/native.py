@@ -319,17 +319,39 @@ def _intact(path: Path) -> bool:
         return False
 
 
+_CC_CPU = [0.0]  # CPU seconds of the compiler processes this process ran
+_CC_CPU_LOCK = threading.Lock()
+
+
+def compiler_cpu_s() -> float:
+    """CPU seconds the C compilers started by this process have used (finished ones): what a
+    first run spends compiling, told apart from other child processes (a scene pool)."""
+    return _CC_CPU[0]
+
+
+def _cc(args: list[str]) -> tuple[int, str]:
+    """Run one compiler process: (exit code, stderr), its CPU time added to ``compiler_cpu_s``."""
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    err = proc.stderr.read()  # until the compiler exits (it holds stderr open until then)
+    proc.stderr.close()
+    _, status, ru = os.wait4(proc.pid, 0)  # reaps it, with its own resource usage
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    with _CC_CPU_LOCK:
+        _CC_CPU[0] += ru.ru_utime + ru.ru_stime
+    return proc.returncode, err
+
+
 def _run_cc(args: list[str], tag: str, small: bool = False) -> None:
     """Run the compiler. At most one large compilation per CPU over every library in
     flight; a ``small`` one (a few kB, about a second) does not queue behind them: the next
     problem's code generation waits for its ESDF library."""
     if small:
-        proc = subprocess.run(args, capture_output=True, text=True)
+        rc, err = _cc(args)
     else:
         with _JOBS:
-            proc = subprocess.run(args, capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise NativeUnavailable(f"{args[0]} failed on {tag}: {proc.stderr.strip()[-800:]}")
+            rc, err = _cc(args)
+    if rc != 0:
+        raise NativeUnavailable(f"{args[0]} failed on {tag}: {err.strip()[-800:]}")
 
 
 def _compile(cc: str, texts: list[str], out: Path, tag: str) -> None:

@@ -47,3 +47,21 @@ def test_an_entry_from_older_code_without_a_digest_is_kept_if_it_loads(cache):
     mtime = lib.stat().st_mtime_ns
     assert native.compile_library(src, "esdf") == lib and lib.stat().st_mtime_ns == mtime
     assert lib.with_suffix(".sha256").exists()
+
+
+def test_compiler_cpu_counts_the_compilers_and_not_other_child_processes(cache):
+    """The first-run message's "CPU-seconds of C compilers" must not count a scene pool's
+    processes (or any other child) as compiling."""
+    import subprocess
+    import sys
+
+    c0 = native.compiler_cpu_s()
+    subprocess.run([sys.executable, "-c", "s = 0\nfor i in range(3_000_000): s += i"], check=True)  # ~0.2 CPU-s, not a compiler
+    assert native.compiler_cpu_s() == c0
+    native.compile_library([native.esdf_source({"esdf_cpu": 4})], "esdf")
+    assert native.compiler_cpu_s() > c0
+
+
+def test_a_compiler_error_is_reported_with_its_message(cache):
+    with pytest.raises(native.NativeUnavailable, match="error"):
+        native.compile_library(["int f( { syntax"], "broken")

@@ -278,3 +278,26 @@ def test_scenes_made_on_two_processes_equal_those_made_in_the_driver(tmp_path):
     assert a.ids() == b.ids() and len(a.ids()) == len(seeds)
     for sid in a.ids():
         assert np.array_equal(a.load(sid).esdf.values, b.load(sid).esdf.values)
+
+
+@pytest.mark.slow
+def test_splits_written_on_two_processes_equal_those_written_in_the_driver(reference, tmp_path, monkeypatch):
+    import concurrent.futures
+
+    import datagen.generate.run as R
+
+    monkeypatch.setattr(R, "PARALLEL_ASSEMBLE_MIN_ROWS", 0)  # the synthetic run is small
+    submitted = []
+
+    class Spy(concurrent.futures.ProcessPoolExecutor):
+        def submit(self, fn, *args, **kwargs):
+            submitted.append(fn.__name__)
+            return super().submit(fn, *args, **kwargs)
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", Spy)
+    generate(load_pipeline(_pipeline(tmp_path, 2)), tmp_path / "ds", progress=False)
+    assert submitted.count("_write_split") == 4  # il, rl, seen, unseen, each in a process
+    _assert_same(reference, tmp_path / "ds")
+    from datagen.dataset.validate import validate
+
+    assert [c.name for c in validate(tmp_path / "ds") if not c.ok] == []
