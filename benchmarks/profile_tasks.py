@@ -1,0 +1,106 @@
+"""Where task sampling's time goes: ``make_task`` over procedural scenes, with the IK's
+IPOPT solves counted and timed, and every failing IK call split by what failed.
+
+    PYTHONPATH=. OMP_NUM_THREADS=1 taskset -c 0 python benchmarks/profile_tasks.py --scenes 15 --draws 12
+
+Why a separate script: ``profile_worker.py`` times the stages under cProfile, which inflates
+Python loops; this times the IK's pieces without a profiler and says, for the solves of IK
+calls that failed, which body (or test) failed them, and how many accepted seeds ran the
+iteration cap.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", type=int, default=15, help="procedural scenes generate(0..N-1)")
+    ap.add_argument("--draws", type=int, default=12, help="make_task draws per scene")
+    ap.add_argument("--seed", type=int, default=2000, help="rng seed of scene i is seed + i")
+    args = ap.parse_args(argv)
+    if args.scenes < 1 or args.draws < 1:
+        ap.error("--scenes and --draws must be >= 1")
+    import numpy as np
+
+    from datagen.scenes import generate
+    from planner import costs as C
+    from planner.expert import ExpertPlanner
+    from planner.frontend import ik as IKM
+    from planner.robot import kinematics as K
+    from planner.robot import load_robot
+    from planner.tasks import Rejections
+
+    robot = load_robot()
+    planner = ExpertPlanner(robot)
+    scenes = [generate(s) for s in range(args.scenes)]
+    planner.make_task(scenes[0], np.random.default_rng(99), "warm", 0)  # libraries loaded
+    ik, solver = planner.ik, planner.ik.solver
+    solves: list[dict] = []
+
+    def timed_solver(esdf, **kw):
+        t0 = time.perf_counter()
+        sol = solver(esdf, **kw)
+        st = solver.stats()
+        solves.append({"t": time.perf_counter() - t0, "iters": st["iter_count"], "x": np.asarray(sol["x"]).ravel(), "esdf": esdf})
+        return sol
+
+    ik.solver = timed_solver
+    calls: list[tuple[str, int, int, np.ndarray, object]] = []  # reason, first solve, end, goal points, free_pose
+    solve = ik.solve
+
+    def timed_solve(esdf, free_pose, goal_pts, *a, **kw):
+        n0 = len(solves)
+        res = solve(esdf, free_pose, goal_pts, *a, **kw)
+        calls.append((res.reason, n0, len(solves), np.asarray(goal_pts), free_pose))
+        return res
+
+    ik.solve = timed_solve
+    rej, kept = Rejections(), 0
+    t0 = time.perf_counter()
+    for i, sc in enumerate(scenes):
+        rng = np.random.default_rng(args.seed + i)
+        for k in range(args.draws):
+            kept += planner.make_task(sc, rng, f"t{k}", k, rej) is not None
+    total = time.perf_counter() - t0
+    t_ipopt = sum(s["t"] for s in solves)
+    failing = [s for r, a, b, _, _ in calls if r != "ok" for s in solves[a:b]]
+    accepted = [solves[b - 1] for r, a, b, _, _ in calls if r == "ok" and b > a]
+    why: Counter = Counter()
+    for r, a, b, gp, free_pose in calls:
+        if r == "ok":
+            continue
+        for s in solves[a:b]:
+            q = s["x"]
+            d = s["esdf"].query(K.sphere_centers(robot, q)) - robot.spheres.radius
+            if float(C.goal_distance(K.goal_points(robot, q), gp)) > IKM.GOAL_TOL_M:
+                why["goal not reached"] += 1
+            elif d.min() < IKM.CLEARANCE_MIN_M:
+                why[f"sphere of {robot.bodies[robot.spheres.body[int(np.argmin(d))]]}"] += 1
+            elif not bool(free_pose(q[0], q[1], q[2])):
+                why["base footprint"] += 1
+            else:
+                why["exact (fcl) check"] += 1
+    cap = int(planner.cfg.ik_max_iter)
+    print(f"{kept} kept tasks of {args.scenes * args.draws} draws in {total:.2f} s: {1000 * total / max(kept, 1):.1f} ms per kept task "
+          f"(one process; load average {os.getloadavg()[0]:.2f})")
+    print(f"IPOPT: {len(solves)} IK solves, {len(solves) / max(kept, 1):.1f} per kept task, {1000 * t_ipopt / max(len(solves), 1):.1f} ms each, "
+          f"{100 * t_ipopt / total:.0f} % of task sampling; "
+          f"{1000 * t_ipopt / max(sum(s['iters'] for s in solves), 1):.2f} ms per iteration")
+    print(f"solves in IK calls that failed on every seed: {len(failing)} ({100 * len(failing) / max(len(solves), 1):.0f} %); "
+          f"accepted seeds at the {cap}-iteration cap: {sum(s['iters'] >= cap for s in accepted)} of {len(accepted)}")
+    print("what failed the solves of failing calls: " + ", ".join(f"{k} {v}" for k, v in why.most_common()))
+    print("rejections: " + ", ".join(f"{k} {v}" for k, v in sorted(rej.counts.items(), key=lambda kv: -kv[1])))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
