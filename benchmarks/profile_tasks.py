@@ -11,7 +11,6 @@ iteration cap.
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -19,30 +18,20 @@ from collections import Counter
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from profile_worker import parse_draw_args, warm_planner  # noqa: E402 - the probes share their set-up
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenes", type=int, default=15, help="procedural scenes generate(0..N-1)")
-    ap.add_argument("--draws", type=int, default=12, help="make_task draws per scene")
-    ap.add_argument("--seed", type=int, default=2000, help="rng seed of scene i is seed + i")
-    args = ap.parse_args(argv)
-    if args.scenes < 1 or args.draws < 1:
-        ap.error("--scenes and --draws must be >= 1")
+    args = parse_draw_args(__doc__, argv, scenes=15, seed=(int, 2000, "rng seed of scene i is seed + i"))
     import numpy as np
 
-    from datagen.scenes import generate
     from planner import costs as C
-    from planner.expert import ExpertPlanner
     from planner.frontend import ik as IKM
     from planner.robot import kinematics as K
-    from planner.robot import load_robot
     from planner.tasks import Rejections
 
-    robot = load_robot()
-    planner = ExpertPlanner(robot)
-    scenes = [generate(s) for s in range(args.scenes)]
-    planner.make_task(scenes[0], np.random.default_rng(99), "warm", 0)  # libraries loaded
+    robot, planner, scenes = warm_planner(args.scenes)
     ik, solver = planner.ik, planner.ik.solver
     solves: list[dict] = []
 

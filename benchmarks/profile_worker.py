@@ -21,28 +21,45 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenes", type=int, default=3, help="procedural scenes generate(0..N-1)")
+def parse_draw_args(doc: str, argv, scenes: int, **extra) -> argparse.Namespace:
+    """``--scenes`` / ``--draws`` (and ``extra``: name -> (type, default, help)) of the
+    probes that draw tasks over procedural scenes (this one and ``profile_tasks.py``)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--scenes", type=int, default=scenes, help="procedural scenes generate(0..N-1)")
     ap.add_argument("--draws", type=int, default=12, help="make_task draws per scene")
-    ap.add_argument("--top", type=int, default=25, help="rows of each profile listing")
+    for name, (typ, default, text) in extra.items():
+        ap.add_argument(f"--{name}", type=typ, default=default, help=text)
     args = ap.parse_args(argv)
     if args.scenes < 1 or args.draws < 1:
         ap.error("--scenes and --draws must be >= 1")
+    return args
+
+
+def warm_planner(n_scenes: int):
+    """(robot, expert planner, scenes 0..n-1), the planner's libraries loaded by one draw."""
     import numpy as np
 
-    from datagen.generate.rows import make_chunk
     from datagen.scenes import generate
     from planner.expert import ExpertPlanner
-    from planner.quality import Checker, label
     from planner.robot import load_robot
-    from planner.tasks import Rejections
 
     robot = load_robot()
     planner = ExpertPlanner(robot)
-    scenes = [generate(s) for s in range(args.scenes)]
-    checkers = {sc.id: Checker(robot, sc.collision_world()) for sc in scenes}
+    scenes = [generate(s) for s in range(n_scenes)]
     planner.make_task(scenes[0], np.random.default_rng(99), "warm", 0)  # libraries loaded, caches warm
+    return robot, planner, scenes
+
+
+def main(argv=None) -> int:
+    args = parse_draw_args(__doc__, argv, scenes=3, top=(int, 25, "rows of each profile listing"))
+    import numpy as np
+
+    from datagen.generate.rows import make_chunk
+    from planner.quality import Checker, label
+    from planner.tasks import Rejections
+
+    robot, planner, scenes = warm_planner(args.scenes)
+    checkers = {sc.id: Checker(robot, sc.collision_world()) for sc in scenes}
     T: Counter = Counter()
     n = high = 0
     prof = cProfile.Profile()
