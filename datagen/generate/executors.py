@@ -60,6 +60,15 @@ def worker_env() -> dict[str, str]:
     return {k: os.environ.get(k, v) for k, v in WORKER_THREAD_ENV.items()}
 
 
+def spawn_pool(workers: int) -> ProcessPoolExecutor:
+    """Spawned processes with the workers' thread limits (work units, scenes, split writers).
+    Spawn children copy os.environ when they start (lazily, at submits), and they load numpy
+    before any initializer could run: the limits go into the driver's environment, which
+    only does I/O and the final statistics."""
+    os.environ.update(worker_env())
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+
+
 def n_workers(requested: int) -> int:
     """``0`` means all cores this process may use."""
     if requested > 0:
@@ -138,11 +147,7 @@ class PoolExecutor:
         self._watched = time.monotonic()
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        # spawn children copy os.environ when they start (lazily, at submits), and they
-        # load numpy before any initializer could run: the limits go into the driver's
-        # environment, which only does I/O and the final statistics.
-        os.environ.update(worker_env())
-        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+        return spawn_pool(self.workers)
 
     @property
     def capacity(self) -> int:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import errno
 import json
-import multiprocessing as mp
 import os
 import shutil
 import time
@@ -36,7 +35,7 @@ import pyarrow as pa
 from datagen.dataset.layout import MANIFEST_PATH, SPLITS, atomic_path, read_json, write_json
 from datagen.errors import DatagenError
 from datagen.generate.config import STREAM_SPLIT, STREAMS, Pipeline
-from datagen.generate.executors import make_executor, n_workers, worker_env
+from datagen.generate.executors import make_executor, n_workers, spawn_pool
 from datagen.generate.units import SceneRef, StreamState, Unit, make_streams
 from datagen.generate.worker import read_unit_meta, read_unit_table
 
@@ -174,10 +173,9 @@ def _generate_scenes(seeds: list[int], cfg, store_root: Path, workers: int):
         for seed in seeds:
             yield seed, _make_scene(seed, cfg, store_root)
         return
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
-    os.environ.update(worker_env())  # spawn children copy the environment (thread limits)
-    pool = ProcessPoolExecutor(min(workers, len(seeds)), mp_context=mp.get_context("spawn"))
+    pool = spawn_pool(min(workers, len(seeds)))
     try:
         futs = {pool.submit(_make_scene, seed, cfg, store_root): seed for seed in seeds}
         for fut in as_completed(futs):
@@ -400,10 +398,7 @@ def assemble(pipeline: Pipeline, streams: list[StreamState], work: Path, out: Pa
     quota = {s: sum(st.quota for st in streams if STREAM_SPLIT[st.stream] == s) for s in splits}
     workers = min(n_workers(pipeline.generate.workers), len(splits))
     if workers >= 2 and sum(quota.values()) >= PARALLEL_ASSEMBLE_MIN_ROWS:
-        from concurrent.futures import ProcessPoolExecutor
-
-        os.environ.update(worker_env())
-        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+        pool = spawn_pool(workers)
         try:  # the largest splits first, so the two processes end together
             futs = {s: pool.submit(_write_split, pipeline, streams, work, out, scene_entries, s)
                     for s in sorted(splits, key=lambda s: -quota[s])}

@@ -282,19 +282,24 @@ def test_scenes_made_on_two_processes_equal_those_made_in_the_driver(tmp_path):
 
 @pytest.mark.slow
 def test_splits_written_on_two_processes_equal_those_written_in_the_driver(reference, tmp_path, monkeypatch):
-    import concurrent.futures
-
     import datagen.generate.run as R
 
     monkeypatch.setattr(R, "PARALLEL_ASSEMBLE_MIN_ROWS", 0)  # the synthetic run is small
     submitted = []
+    real_pool = R.spawn_pool
 
-    class Spy(concurrent.futures.ProcessPoolExecutor):
-        def submit(self, fn, *args, **kwargs):
+    def spy_pool(workers):
+        pool = real_pool(workers)
+        submit = pool.submit
+
+        def spy_submit(fn, *args, **kwargs):
             submitted.append(fn.__name__)
-            return super().submit(fn, *args, **kwargs)
+            return submit(fn, *args, **kwargs)
 
-    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", Spy)
+        pool.submit = spy_submit
+        return pool
+
+    monkeypatch.setattr(R, "spawn_pool", spy_pool)
     generate(load_pipeline(_pipeline(tmp_path, 2)), tmp_path / "ds", progress=False)
     assert submitted.count("_write_split") == 4  # il, rl, seen, unseen, each in a process
     _assert_same(reference, tmp_path / "ds")
