@@ -268,13 +268,10 @@ def _base_tf(q: np.ndarray, t: int) -> dict:
     return {"transforms": [tf]}
 
 
-def _n_bodies_with_spheres(model: SphereModel) -> int:
-    return len(set(np.asarray(model.body).tolist()))
-
-
-def _framed_spheres_template(model: SphereModel) -> str:
-    """``%`` template of ``_framed_spheres_update``'s JSON: the same for every episode but
-    for its timestamps (sec, nsec per entity), so a shard builds it once."""
+def _framed_spheres_template(model: SphereModel) -> tuple[str, int]:
+    """``%`` template of the robot's frame-locked spheres (one entity per body, locked to its
+    frame, holding its spheres) and its entity count. The message is the same for every
+    episode but for its timestamps (sec, nsec per entity), so a shard builds it once."""
     ents = []
     for b, name in enumerate(model.body_names):
         sel = np.flatnonzero(np.asarray(model.body) == b)
@@ -285,7 +282,7 @@ def _framed_spheres_template(model: SphereModel) -> str:
                      "spheres": [{"pose": _pose(model.center_local[j]), "size": _v3([2 * model.radii[j]] * 3),
                                   "color": _color((0.2, 0.5, 1.0), 0.6)} for j in sel]})
     text = json.dumps({"deletions": [], "entities": ents}, separators=(",", ":")).replace("%", "%%")
-    return text.replace('"@D@"', "%d")
+    return text.replace('"@D@"', "%d"), len(ents)
 
 
 def episode_metadata(row: dict) -> dict[str, str]:
@@ -327,7 +324,7 @@ def write_mcap(path: Path, table: pa.Table, scenes: dict[str, dict], dims: dict[
                                    "waypoint_dt_s": str(WAYPOINT_DT_NS / 1e9), "rows": str(table.num_rows),
                                    "point_grid_m": repr(POINT_GRID_M), "scene_point_stride": str(stride)})
         current_scene = None
-        framed = None  # the robot's frame-locked spheres: one template per shard
+        framed, n_framed = None, 0  # the robot's frame-locked spheres: one template per shard
         for i, row in enumerate(meta_cols):
             t = episode_time_ns(i, H)
             if row["scene_id"] != current_scene and row["scene_id"] in scenes:
@@ -347,8 +344,8 @@ def write_mcap(path: Path, table: pa.Table, scenes: dict[str, dict], dims: dict[
             elif spheres is not None and spheres.framed:
                 chain = chain_transforms(spheres.body_poses(q))
                 if framed is None:
-                    framed = _framed_spheres_template(spheres), _n_bodies_with_spheres(spheres)
-                emit("/robot", (framed[0] % ((t // 1_000_000_000, t % 1_000_000_000) * framed[1])).encode(), t)
+                    framed, n_framed = _framed_spheres_template(spheres)
+                emit("/robot", (framed % ((t // 1_000_000_000, t % 1_000_000_000) * n_framed)).encode(), t)
             elif spheres is not None:
                 centers = np.asarray(spheres.centers(q))
             if centers is not None:

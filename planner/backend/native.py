@@ -319,14 +319,14 @@ def _intact(path: Path) -> bool:
         return False
 
 
-_CC_CPU = [0.0]  # CPU seconds of the compiler processes this process ran
+_cc_cpu_s = 0.0  # CPU seconds of the compiler processes this process ran
 _CC_CPU_LOCK = threading.Lock()
 
 
 def compiler_cpu_s() -> float:
     """CPU seconds the C compilers started by this process have used (finished ones): what a
     first run spends compiling, told apart from other child processes (a scene pool)."""
-    return _CC_CPU[0]
+    return _cc_cpu_s
 
 
 def _cc(args: list[str]) -> tuple[int, str]:
@@ -336,8 +336,9 @@ def _cc(args: list[str]) -> tuple[int, str]:
     proc.stderr.close()
     _, status, ru = os.wait4(proc.pid, 0)  # reaps it, with its own resource usage
     proc.returncode = os.waitstatus_to_exitcode(status)
+    global _cc_cpu_s
     with _CC_CPU_LOCK:
-        _CC_CPU[0] += ru.ru_utime + ru.ru_stime
+        _cc_cpu_s += ru.ru_utime + ru.ru_stime
     return proc.returncode, err
 
 

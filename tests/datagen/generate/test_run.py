@@ -264,28 +264,11 @@ def test_one_time_setup_is_not_charged_to_the_first_task(tmp_path):
     assert rep.stage_s["scenes"] > 0.5  # the setup ran, outside the deadlines
 
 
-def test_scenes_made_on_two_processes_equal_those_made_in_the_driver(tmp_path):
-    from datagen.generate.run import PARALLEL_SCENES_MIN, _generate_scenes
-    from datagen.scenes.store import SceneStore
-
-    cfg = load_pipeline("tiny").scene_config()
-    seeds = [11, 12, 13, 14][:max(PARALLEL_SCENES_MIN, 4)]
-    serial = dict(_generate_scenes(seeds, cfg, tmp_path / "a", workers=1))
-    parallel = dict(_generate_scenes(seeds, cfg, tmp_path / "b", workers=2))
-    assert sorted(parallel) == sorted(serial) == sorted(seeds)
-    assert parallel == serial  # the table entries: furniture, bounds, pieces digest
-    a, b = SceneStore(tmp_path / "a"), SceneStore(tmp_path / "b")
-    assert a.ids() == b.ids() and len(a.ids()) == len(seeds)
-    for sid in a.ids():
-        assert np.array_equal(a.load(sid).esdf.values, b.load(sid).esdf.values)
-
-
-@pytest.mark.slow
-def test_splits_written_on_two_processes_equal_those_written_in_the_driver(reference, tmp_path, monkeypatch):
+def _spy_spawn_pool(monkeypatch) -> list[str]:
+    """The names of the functions submitted to ``run.spawn_pool``'s pools (filled as they are)."""
     import datagen.generate.run as R
 
-    monkeypatch.setattr(R, "PARALLEL_ASSEMBLE_MIN_ROWS", 0)  # the synthetic run is small
-    submitted = []
+    submitted: list[str] = []
     real_pool = R.spawn_pool
 
     def spy_pool(workers):
@@ -300,6 +283,33 @@ def test_splits_written_on_two_processes_equal_those_written_in_the_driver(refer
         return pool
 
     monkeypatch.setattr(R, "spawn_pool", spy_pool)
+    return submitted
+
+
+def test_scenes_made_on_two_processes_equal_those_made_in_the_driver(tmp_path, monkeypatch):
+    from datagen.generate.run import PARALLEL_SCENES_MIN, _generate_scenes
+    from datagen.scenes.store import SceneStore
+
+    cfg = load_pipeline("tiny").scene_config()
+    seeds = list(range(11, 11 + PARALLEL_SCENES_MIN))
+    serial = dict(_generate_scenes(seeds, cfg, tmp_path / "a", workers=1))
+    submitted = _spy_spawn_pool(monkeypatch)
+    parallel = dict(_generate_scenes(seeds, cfg, tmp_path / "b", workers=2))
+    assert submitted == ["_make_scene"] * len(seeds)  # made in the pool
+    assert sorted(parallel) == sorted(serial) == sorted(seeds)
+    assert parallel == serial  # the table entries: furniture, bounds, pieces digest
+    a, b = SceneStore(tmp_path / "a"), SceneStore(tmp_path / "b")
+    assert a.ids() == b.ids() and len(a.ids()) == len(seeds)
+    for sid in a.ids():
+        assert np.array_equal(a.load(sid).esdf.values, b.load(sid).esdf.values)
+
+
+@pytest.mark.slow
+def test_splits_written_on_two_processes_equal_those_written_in_the_driver(reference, tmp_path, monkeypatch):
+    import datagen.generate.run as R
+
+    monkeypatch.setattr(R, "PARALLEL_ASSEMBLE_MIN_ROWS", 0)  # the synthetic run is small
+    submitted = _spy_spawn_pool(monkeypatch)
     generate(load_pipeline(_pipeline(tmp_path, 2)), tmp_path / "ds", progress=False)
     assert submitted.count("_write_split") == 4  # il, rl, seen, unseen, each in a process
     _assert_same(reference, tmp_path / "ds")
