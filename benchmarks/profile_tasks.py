@@ -23,7 +23,8 @@ from profile_worker import parse_draw_args, warm_planner  # noqa: E402 - the pro
 
 
 def main(argv=None) -> int:
-    args = parse_draw_args(__doc__, argv, scenes=15, seed=(int, 2000, "rng seed of scene i is seed + i"))
+    args = parse_draw_args(__doc__, argv, scenes=15, seed=(int, 2000, "rng seed of scene i is seed + i"),
+                           ipopt=(bool, False, "solve the IK with IPOPT (the interpreted back end's solver) instead of Newton"))
     import numpy as np
 
     from planner import costs as C
@@ -32,17 +33,22 @@ def main(argv=None) -> int:
     from planner.tasks import Rejections
 
     robot, planner, scenes = warm_planner(args.scenes)
-    ik, solver = planner.ik, planner.ik.solver
+    if args.ipopt:  # the solver before the Newton method, with its exact Hessian
+        from planner.frontend.ik import WholeBodyIK
+
+        planner.ik = WholeBodyIK(robot, planner.cfg, ipopt=True)
+        planner.ik.problem.wait()
+    ik = planner.ik
     solves: list[dict] = []
+    solve_seed = ik.solve_seed
 
-    def timed_solver(esdf, **kw):
+    def timed_solve_seed(esdf, *a, **kw):
         t0 = time.perf_counter()
-        sol = solver(esdf, **kw)
-        st = solver.stats()
-        solves.append({"t": time.perf_counter() - t0, "iters": st["iter_count"], "x": np.asarray(sol["x"]).ravel(), "esdf": esdf})
-        return sol
+        r = solve_seed(esdf, *a, **kw)
+        solves.append({"t": time.perf_counter() - t0, "iters": r.iterations, "status": r.status, "x": r.q, "esdf": esdf})
+        return r
 
-    ik.solver = timed_solver
+    ik.solve_seed = timed_solve_seed
     calls: list[tuple[str, int, int, np.ndarray, object]] = []  # reason, first solve, end, goal points, free_pose
     solve = ik.solve
 
@@ -60,7 +66,7 @@ def main(argv=None) -> int:
         for k in range(args.draws):
             kept += planner.make_task(sc, rng, f"t{k}", k, rej) is not None
     total = time.perf_counter() - t0
-    t_ipopt = sum(s["t"] for s in solves)
+    t_solve = sum(s["t"] for s in solves)
     failing = [s for r, a, b, _, _ in calls if r != "ok" for s in solves[a:b]]
     accepted = [solves[b - 1] for r, a, b, _, _ in calls if r == "ok" and b > a]
     why: Counter = Counter()
@@ -81,9 +87,11 @@ def main(argv=None) -> int:
     cap = int(planner.cfg.ik_max_iter)
     print(f"{kept} kept tasks of {args.scenes * args.draws} draws in {total:.2f} s: {1000 * total / max(kept, 1):.1f} ms per kept task "
           f"(one process; load average {os.getloadavg()[0]:.2f})")
-    print(f"IPOPT: {len(solves)} IK solves, {len(solves) / max(kept, 1):.1f} per kept task, {1000 * t_ipopt / max(len(solves), 1):.1f} ms each, "
-          f"{100 * t_ipopt / total:.0f} % of task sampling; "
-          f"{1000 * t_ipopt / max(sum(s['iters'] for s in solves), 1):.2f} ms per iteration")
+    ends = Counter(s["status"] for s in solves)
+    print(f"{'IPOPT' if args.ipopt else 'Newton'}: {len(solves)} IK seed solves, {len(solves) / max(kept, 1):.1f} per kept task, "
+          f"{1000 * t_solve / max(len(solves), 1):.1f} ms each (acceptance tests included), {100 * t_solve / total:.0f} % of task sampling; "
+          f"{1000 * t_solve / max(sum(s['iters'] for s in solves), 1):.2f} ms per iteration; ended: "
+          + ", ".join(f"{k} {v}" for k, v in ends.most_common()))
     print(f"solves in IK calls that failed on every seed: {len(failing)} ({100 * len(failing) / max(len(solves), 1):.0f} %); "
           f"accepted seeds at the {cap}-iteration cap: {sum(s['iters'] >= cap for s in accepted)} of {len(accepted)}")
     print("what failed the solves of failing calls: " + ", ".join(f"{k} {v}" for k, v in why.most_common()))

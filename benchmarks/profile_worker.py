@@ -28,7 +28,10 @@ def parse_draw_args(doc: str, argv, scenes: int, **extra) -> argparse.Namespace:
     ap.add_argument("--scenes", type=int, default=scenes, help="procedural scenes generate(0..N-1)")
     ap.add_argument("--draws", type=int, default=12, help="make_task draws per scene")
     for name, (typ, default, text) in extra.items():
-        ap.add_argument(f"--{name}", type=typ, default=default, help=text)
+        if typ is bool:  # a switch
+            ap.add_argument(f"--{name}", action="store_true", help=text)
+        else:
+            ap.add_argument(f"--{name}", type=typ, default=default, help=text)
     args = ap.parse_args(argv)
     if args.scenes < 1 or args.draws < 1:
         ap.error("--scenes and --draws must be >= 1")

@@ -406,3 +406,48 @@ def set_grid(lib: ctypes.CDLL, esdf) -> None:
     nx, ny, nz = esdf.shape
     o = esdf.origin
     lib.rlmm_esdf_set(v.ctypes.data, nx, ny, nz, float(o[0]), float(o[1]), float(o[2]), float(esdf.resolution))
+
+
+class CompiledFunction:
+    """A CasADi-generated C function of a loaded library, called through ctypes.
+
+    Why: calling a compiled CasADi ``external`` from Python costs 60-100 us of argument
+    conversion; the generated C function itself (``int name(arg, res, iw, w, mem)``) is
+    called here with preallocated buffers for a few microseconds. The outputs are numpy
+    arrays owned by this object and overwritten by the next call (copy what you keep);
+    inputs must be C-contiguous float64 arrays of the function's input sizes (dense), and a
+    caller that reads the ESDF points the library at its grid first (``set_grid``). One
+    instance per thread: the buffers are not shared safely."""
+
+    def __init__(self, lib: ctypes.CDLL, fn) -> None:
+        """``fn``: the ``casadi.Function`` that was code-generated into ``lib`` (its name and
+        output sparsities; outputs are returned as their nonzeros, column-major)."""
+        name = fn.name()
+        self.name = name
+        self._c = getattr(lib, name)
+        self._c.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self._c.restype = ctypes.c_int
+        sz = [ctypes.c_longlong() for _ in range(4)]
+        getattr(lib, name + "_work")(*(ctypes.byref(s) for s in sz))
+        n_arg, n_res, n_iw, n_w = (max(int(s.value), 1) for s in sz)
+        self.n_in = fn.n_in()
+        self._in_sizes = [fn.sparsity_in(i).nnz() for i in range(self.n_in)]
+        self.outputs = [np.zeros(fn.sparsity_out(i).nnz()) for i in range(fn.n_out())]
+        self._iw, self._w = np.zeros(n_iw, np.int64), np.zeros(n_w)
+        self._arg, self._res = (ctypes.c_void_p * n_arg)(), (ctypes.c_void_p * n_res)()
+        for i, o in enumerate(self.outputs):
+            self._res[i] = o.ctypes.data
+        checkout = getattr(lib, name + "_checkout", None)
+        self._mem = int(checkout()) if checkout is not None else 0
+        self._ptrs = (self._arg, self._res, self._iw.ctypes.data, self._w.ctypes.data, self._mem)
+
+    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+        if len(inputs) != self.n_in:
+            raise TypeError(f"{self.name} takes {self.n_in} inputs, got {len(inputs)}")
+        for i, a in enumerate(inputs):
+            if a.dtype != np.float64 or not a.flags["C_CONTIGUOUS"] or a.size != self._in_sizes[i]:
+                raise ValueError(f"{self.name}: input {i} must be {self._in_sizes[i]} contiguous float64 values")
+            self._arg[i] = a.ctypes.data
+        if self._c(*self._ptrs):
+            raise RuntimeError(f"{self.name}: evaluation failed")
+        return self.outputs

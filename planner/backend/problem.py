@@ -13,7 +13,11 @@ function that, given one CasADi ESDF function per query size, returns the MX pro
 
 On the compiled back end ``make_problem`` may add ``"hess_lag"``: a Function ``(x, p, lam_f,
 lam_g) -> upper triangle of the Lagrangian's Hessian`` (named ``nlp_hess_l``), generated into
-the same library, that replaces IPOPT's Hessian (L-BFGS or CasADi's exact one).
+the same library, that replaces IPOPT's Hessian (L-BFGS or CasADi's exact one). It may also
+add ``"functions"``: a zero-argument callable returning ``{name: Function}`` of further
+functions of the same graph, generated into the library too and called from Python through
+``compiled(name)`` (a solver of its own, such as the IK's Newton method). It is called on
+the compiled back end only: the interpreted ESDF callback has no second derivatives.
 
 Both read the same grid with the same formula as ``ESDF.query`` (they agree to 1e-14).
 
@@ -47,8 +51,10 @@ log = logging.getLogger(__name__)
 class ESDFProblem:
     def __init__(self, tag: str, make_problem: Callable[[dict[str, ca.Function]], dict], sizes: dict[str, int],
                  base_opts: dict, backend: str = "auto", native_opts: dict | None = None,
-                 externals: dict[str, str] | None = None) -> None:  # fmt: skip
-        """``native_opts`` override ``base_opts`` on the compiled back end only (e.g. exact
+                 externals: dict[str, str] | None = None, ipopt: bool = True) -> None:  # fmt: skip
+        """``ipopt=False``: on the compiled back end, generate only ``make_problem``'s
+        ``"functions"`` (a caller with a solver of its own; ``solver()`` then fails there).
+        ``native_opts`` override ``base_opts`` on the compiled back end only (e.g. exact
         Hessians, which the C ESDF provides and the Python callback does not). ``externals``
         are further C functions ``{name: source}`` passed to ``make_problem`` with the ESDF
         functions, on the compiled back end only (``make_problem`` must do without them)."""
@@ -59,6 +65,9 @@ class ESDFProblem:
         self._esdf = None  # keeps the last call's grid alive while the C code points at it
         self.lib_path: Path | None = None
         self._lib = None
+        self._functions: dict[str, ca.Function] = {}
+        self._compiled: dict[str, native.CompiledFunction] = {}
+        self._ipopt = bool(ipopt)
         if backend in ("auto", "native"):
             try:
                 self.base_opts.update(native_opts or {})
@@ -66,13 +75,14 @@ class ESDFProblem:
                 self.backend = "native"
                 return
             except native.NativeUnavailable as e:
-                self.base_opts = dict(base_opts)
+                self.base_opts, self._functions = dict(base_opts), {}
                 if backend == "native":
                     raise PlannerUserError(f"planner.backend = 'native' but {e}") from e
                 log.warning("compiled planner back end unavailable (%s); using the interpreted one", e)
         self.holder = ESDFHolder()
         self._callbacks = {k: ESDFCallback(k, n, self.holder) for k, n in sizes.items()}  # CasADi holds weak refs
         self.problem = make_problem(self._callbacks)
+        self.problem.pop("functions", None)  # compiled-only (see the module docstring)
         if "hess_lag" in self.problem:
             raise ValueError(f"{tag}: a custom hess_lag needs the compiled back end (it is generated into its library)")
         self.backend = "python"
@@ -83,15 +93,26 @@ class ESDFProblem:
         fns = {k: ca.external(k, str(ext_lib)) for k in (*sizes, *externals)}
         self.problem = make_problem(fns)
         hess = self.problem.pop("hess_lag", None)
-        # with a custom Hessian the prototype must not build CasADi's own (L-BFGS in base_opts)
-        proto = ca.nlpsol(self.tag, "ipopt", self.problem, {**self.base_opts, "ipopt.print_level": 0, "print_time": False})
+        self._functions = self.problem.pop("functions", dict)()
+        if not self._ipopt and not self._functions:
+            raise ValueError(f"{self.tag}: ipopt=False needs make_problem's \"functions\"")
         with tempfile.TemporaryDirectory() as tmp:
-            srcs = [dependency_source(proto, f"{self.tag}.c", tmp)]
+            srcs = []
+            if self._ipopt:
+                # with a custom Hessian the prototype must not build CasADi's own (L-BFGS in base_opts)
+                proto = ca.nlpsol(self.tag, "ipopt", self.problem, {**self.base_opts, "ipopt.print_level": 0, "print_time": False})
+                srcs.append(dependency_source(proto, f"{self.tag}.c", tmp))
             if hess is not None:  # generate_dependencies leaves a custom hess_lag out
                 cg = ca.CodeGenerator(f"{self.tag}_hess.c")
                 cg.add(hess)
                 cg.generate(f"{tmp}/")
                 srcs.append(Path(tmp, f"{self.tag}_hess.c").read_text())
+            if self._functions:
+                cg = ca.CodeGenerator(f"{self.tag}_functions.c")
+                for fn in self._functions.values():
+                    cg.add(fn)
+                cg.generate(f"{tmp}/")
+                srcs.append(Path(tmp, f"{self.tag}_functions.c").read_text())
         # compiled in the background: the next problem's code generation (and the next
         # library's compiler) runs meanwhile; the first solve or bind waits for it
         self._lib_future = native.compile_library_async([*srcs, *ext_c], self.tag)
@@ -110,9 +131,20 @@ class ESDFProblem:
         if self.backend == "native":
             self._native_lib()
 
+    def compiled(self, name: str) -> "native.CompiledFunction | None":
+        """A function of ``make_problem``'s ``"functions"`` from the compiled library (one
+        caller per name; point it at a grid with ``bind`` first), or None when interpreted."""
+        if self.backend != "native" or name not in self._functions:
+            return None
+        if name not in self._compiled:
+            self._compiled[name] = native.CompiledFunction(self._native_lib(), self._functions[name])
+        return self._compiled[name]
+
     def solver(self, opts: dict) -> "GridSolver":
         """The IPOPT instance for these options (cached: instances are reused across solves),
         called as ``solve(esdf, x0=..., p=..., ...)``."""
+        if self.backend == "native" and not self._ipopt:
+            raise RuntimeError(f"{self.tag}: this problem's library was built without IPOPT (ipopt=False)")
         full = {**self.base_opts, **opts}
         key = tuple(sorted((k, repr(v)) for k, v in full.items()))
         if key not in self._solvers:
@@ -122,8 +154,8 @@ class ESDFProblem:
             self._solvers[key] = GridSolver(self, ca.nlpsol(self.tag, "ipopt", src, full))
         return self._solvers[key]
 
-    def _read(self, esdf) -> None:
-        """Point the ESDF functions at ``esdf`` for the evaluation that follows at once."""
+    def bind(self, esdf) -> None:
+        """Point the ESDF functions at ``esdf`` for the evaluations that follow at once."""
         if esdf is None:
             raise ValueError(f"{self.tag}: a solve needs the scene's ESDF")
         self._esdf = esdf
@@ -155,7 +187,7 @@ class GridSolver:
         self._problem, self._fn = problem, fn
 
     def __call__(self, esdf, **args):
-        self._problem._read(esdf)
+        self._problem.bind(esdf)
         return self._fn(**args)
 
     def stats(self) -> dict:

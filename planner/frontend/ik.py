@@ -4,6 +4,14 @@ One small NLP over q (9 variables), built once per robot with the same CasADi ki
 ESDF callback, collision penalty and self-collision terms as the trajectory NLP. Seeds put
 the base on a ring around the target (facing it, on free floor, near the start first), so
 the IK answers "is there a base pose from which the arm reaches the target cleanly".
+
+On the compiled back end each seed is solved by a trust-region Newton method
+(``planner.backend.newton``) over one compiled function that returns the objective, its
+gradient and Hessian, the goal error and the spheres' clearance; it stops at the first
+iterate that passes the acceptance test. IPOPT solved the same problem at 0.52 ms per
+iteration, half of it IPOPT's own work, and ran every accepted seed to its iteration cap
+(docs/DECISIONS.md, "The IK's own Newton method"). The interpreted back end, whose ESDF
+has no second derivatives, keeps IPOPT with L-BFGS.
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from planner import costs as C
+from planner.backend.newton import BoxNewton
 from planner.backend.problem import ESDFProblem
 from planner.backend.self_collision import SelfCollisionTerms
 from planner.robot import kinematics as K
@@ -36,8 +45,28 @@ class IKResult:
     tries: int
 
 
+@dataclass
+class SeedResult:
+    """One seed's solve: its last (or accepted) iterate and how the solver ended."""
+
+    q: np.ndarray
+    goal_error_m: float
+    clearance_m: float
+    ok: bool
+    iterations: int
+    status: str  # the Newton method's (planner.backend.newton), or "ipopt"
+
+
+#: after an iterate passes the cheap tests (goal, spheres) but not the base footprint or the
+#: exact check, the next such iterate is tested again only this many iterations later (or
+#: at the last): the exact check costs as much as about two Newton iterations
+RECHECK_EVERY = 5
+
+
 class WholeBodyIK:
-    def __init__(self, robot: RobotModel, cfg) -> None:
+    def __init__(self, robot: RobotModel, cfg, ipopt: bool = False) -> None:
+        """``ipopt=True``: solve with IPOPT on the compiled back end too (its exact Hessian;
+        the solver before the Newton method, for comparisons)."""
         self.robot, self.cfg = robot, cfg
         lbx = np.where(np.isfinite(robot.lower), robot.lower, -1e19)
         ubx = np.where(np.isfinite(robot.upper), robot.upper, 1e19)
@@ -53,8 +82,22 @@ class WholeBodyIK:
         # exact Hessians where the ESDF is compiled: 9 variables, ~10 Newton steps instead of
         # hundreds of L-BFGS ones
         self.problem = ESDFProblem("ik", self._make_problem, {self._esdf_name: S}, opts, cfg.backend,
-                                   native_opts={"ipopt.hessian_approximation": "exact"})  # fmt: skip
-        self.solver = self.problem.solver({})
+                                   native_opts={"ipopt.hessian_approximation": "exact"}, ipopt=ipopt)  # fmt: skip
+        self._use_newton = not ipopt and self.problem.backend == "native"
+        self.solver = None if self._use_newton else self.problem.solver({})
+        self._newton: BoxNewton | None = None
+
+    @property
+    def newton(self) -> BoxNewton | None:
+        """The Newton method over the compiled functions (None: IPOPT solves). Built on first
+        use, so the library compiles in the background until then."""
+        if self._use_newton and self._newton is None:
+            fgh, f = self.problem.compiled("ik_fgh"), self.problem.compiled("ik_f")
+            # a seed whose objective fell by less than 0.3 % over its last 5 iterations
+            # without passing is given up (IPOPT's acceptable_iter / acceptable_obj_change_tol
+            # in kind): a third of the IK's time went to such seeds; 1 of 129 accepted calls lost
+            self._newton = BoxNewton(fgh, f, 9, int(self.cfg.ik_max_iter), slow_window=5, slow_rtol=3e-3)
+        return self._newton
 
     def _make_problem(self, esdf_fns: dict) -> dict:
         robot, cfg = self.robot, self.cfg
@@ -75,8 +118,21 @@ class WholeBodyIK:
         d_sym = ca.SX.sym("d", 1, S)
         obst = ca.Function("ik_obst", [d_sym], [ca.sum2(C.collision_penalty(d_sym - ca.DM(robot.spheres.radius).T)) / S])
         qm, pm = ca.MX.sym("q", 9), ca.MX.sym("p", p.shape[0])
-        f = rest(qm, pm) + 400.0 * obst(esdf_fns[self._esdf_name](sph_fn(qm, pm)))
-        return {"x": qm, "p": pm, "f": f}
+        d = esdf_fns[self._esdf_name](sph_fn(qm, pm))
+        f = rest(qm, pm) + 400.0 * obst(d)
+
+        def functions() -> dict:
+            # what the Newton method evaluates: (f, grad, dense Hessian, RMS goal error, min
+            # clearance) at an iterate, f alone at a trial point; the acceptance quantities
+            # are C.goal_distance and robot_clearance, computed in the same pass
+            H, g = ca.hessian(f, qm)
+            gp_m = fk(qm)[1]
+            err = C.goal_distance(gp_m, ca.reshape(pm[: 3 * G], 3, G))
+            clear = ca.mmin(d - ca.DM(robot.spheres.radius).T)
+            return {"ik_fgh": ca.Function("ik_fgh", [qm, pm], [f, g, ca.densify(H), err, clear]),
+                    "ik_f": ca.Function("ik_f", [qm, pm], [f])}
+
+        return {"x": qm, "p": pm, "f": f, "functions": functions}
 
     def base_poses_near(self, free_pose, target_xyz: np.ndarray, rng: np.random.Generator, n: int = 24, radius=(0.25, 0.6)) -> np.ndarray:
         """Free base poses ``[m, 3]`` facing ``target_xyz`` with the mount ``radius`` m from it."""
@@ -118,14 +174,46 @@ class WholeBodyIK:
         for k, b in enumerate(seeds):
             q0 = np.concatenate([b, arm0])
             p = np.concatenate([gp.T.reshape(-1, order="F"), q0])
-            sol = self.solver(esdf, x0=q0, p=p, lbx=self.lbx, ubx=self.ubx)
-            q = np.asarray(sol["x"]).ravel()
-            err = float(C.goal_distance(K.goal_points(self.robot, q), gp))
-            clear = robot_clearance(self.robot, esdf, q)
-            if err <= GOAL_TOL_M and clear >= CLEARANCE_MIN_M and bool(free_pose(q[0], q[1], q[2])):
-                if exact is None or exact(q):
-                    return IKResult(q, "ok", err, clear, k + 1)
+            r = self.solve_seed(esdf, q0, p, gp, free_pose, exact)
+            q, err, clear = r.q, r.goal_error_m, r.clearance_m
+            if r.ok:
+                return IKResult(q, "ok", err, clear, k + 1)
             if err < best.goal_error_m:
                 reason = "in_collision" if err <= GOAL_TOL_M else "unreachable"
                 best = IKResult(None, reason, err, clear, k + 1)
         return best
+
+    def solve_seed(self, esdf, q0: np.ndarray, p: np.ndarray, gp: np.ndarray, free_pose, exact) -> "SeedResult":
+        """One seed from ``q0``. Accepted (``ok``): the goal reached within
+        GOAL_TOL_M, no sphere deeper than CLEARANCE_MIN_M, the footprint free and, when
+        ``exact`` is given, the exact geometry collision-free."""
+
+        def full(q) -> bool:
+            return bool(free_pose(q[0], q[1], q[2])) and (exact is None or bool(exact(q)))
+
+        newton = self.newton
+        if newton is None:  # IPOPT (the interpreted back end), tested at its last iterate
+            sol = self.solver(esdf, x0=q0, p=p, lbx=self.lbx, ubx=self.ubx)
+            q = np.asarray(sol["x"]).ravel()
+            err = float(C.goal_distance(K.goal_points(self.robot, q), gp))
+            clear = robot_clearance(self.robot, esdf, q)
+            ok = err <= GOAL_TOL_M and clear >= CLEARANCE_MIN_M and full(q)
+            return SeedResult(q, err, clear, ok, int(self.solver.stats()["iter_count"]), "ipopt")
+        tested: list = [-RECHECK_EVERY, None]  # iteration and iterate of the last footprint / exact test
+        cap = newton.max_iter
+
+        def stop(q, aux, it) -> bool:
+            if aux[0][0] > GOAL_TOL_M or aux[1][0] < CLEARANCE_MIN_M:
+                return False
+            if it - tested[0] < RECHECK_EVERY and it < cap:
+                return False
+            tested[:] = it, q
+            return full(q)
+
+        self.problem.bind(esdf)
+        r = newton.solve(q0, p, self.lbx, self.ubx, stop)
+        err, clear = float(r.aux[0][0]), float(r.aux[1][0])
+        ok = r.status == "stopped"
+        if not ok and err <= GOAL_TOL_M and clear >= CLEARANCE_MIN_M and tested[1] is not r.x:
+            ok = full(r.x)  # converged or stalled between two tests: test the answer
+        return SeedResult(r.x, err, clear, ok, r.iterations, r.status)

@@ -13,14 +13,12 @@ from planner.quality import evaluate_trajectory
 from planner.robot import kinematics as K
 
 
-@pytest.fixture(scope="module")
-def wrist_past_limit(planner, proc_scene, robot):
-    """A start 1 m behind a task's goal configuration with the wrist roll inside its limit,
-    target goal points of the goal configuration with the roll 0.2 rad past it, and a
-    guess that drives straight there (the base must move: a standing base has no
-    curvature gradient)."""
-    rng = np.random.default_rng(0)
-    task = next(t for s in range(6) if (t := planner.make_task(proc_scene, rng, f"t{s}", s)) is not None)
+def _relaxed(planner, proc_scene, wrist_past_limit, soft):
+    start, goal_pts, _, guess = wrist_past_limit
+    return planner.nlp.solve(proc_scene.esdf, start, goal_pts, guess, 4.0, mode="relaxed", max_iter=60, soft=soft)
+
+
+def _wrist_scenario(planner, robot, task):
     up = robot.arm_upper[5]
     q_target = task.goal_q.copy()
     q_target[8] = up + 0.2
@@ -36,9 +34,24 @@ def wrist_past_limit(planner, proc_scene, robot):
     return start, K.goal_points(robot, q_target), task.target_T, guess
 
 
-def _relaxed(planner, proc_scene, wrist_past_limit, soft):
-    start, goal_pts, _, guess = wrist_past_limit
-    return planner.nlp.solve(proc_scene.esdf, start, goal_pts, guess, 4.0, mode="relaxed", max_iter=60, soft=soft)
+@pytest.fixture(scope="module")
+def wrist_past_limit(planner, proc_scene, robot):
+    """A start 1 m behind a task's goal configuration with the wrist roll inside its limit,
+    target goal points of the goal configuration with the roll 0.2 rad past it, and a
+    guess that drives straight there (the base must move: a standing base has no
+    curvature gradient). The task is the first whose hard-bounded solve holds the roll at
+    its limit: where the other joints can take up the target (about half the goal
+    configurations), the limit does not bind and nothing pulls the roll past it."""
+    rng = np.random.default_rng(0)
+    for s in range(12):
+        task = planner.make_task(proc_scene, rng, f"t{s}", s)
+        if task is None:
+            continue
+        scenario = _wrist_scenario(planner, robot, task)
+        hard = _relaxed(planner, proc_scene, scenario, Softening(hold_base=True))
+        if hard.q[:, 8].max() > robot.arm_upper[5] - 1e-3:
+            return scenario
+    pytest.fail("no task of the test scene has a goal configuration whose wrist-roll limit binds")
 
 
 @pytest.mark.slow
