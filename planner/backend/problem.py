@@ -51,9 +51,10 @@ log = logging.getLogger(__name__)
 class ESDFProblem:
     def __init__(self, tag: str, make_problem: Callable[[dict[str, ca.Function]], dict], sizes: dict[str, int],
                  base_opts: dict, backend: str = "auto", native_opts: dict | None = None,
-                 externals: dict[str, str] | None = None, ipopt: bool = True) -> None:  # fmt: skip
+                 externals: dict[str, str] | None = None, ipopt: bool = True, sources: list[str] | None = None) -> None:  # fmt: skip
         """``ipopt=False``: on the compiled back end, generate only ``make_problem``'s
         ``"functions"`` (a caller with a solver of its own; ``solver()`` then fails there).
+        ``sources``: further C sources compiled into the problem's library (that solver).
         ``native_opts`` override ``base_opts`` on the compiled back end only (e.g. exact
         Hessians, which the C ESDF provides and the Python callback does not). ``externals``
         are further C functions ``{name: source}`` passed to ``make_problem`` with the ESDF
@@ -71,7 +72,7 @@ class ESDFProblem:
         if backend in ("auto", "native"):
             try:
                 self.base_opts.update(native_opts or {})
-                self._build_native(make_problem, sizes, externals or {})
+                self._build_native(make_problem, sizes, externals or {}, list(sources or ()))
                 self.backend = "native"
                 return
             except native.NativeUnavailable as e:
@@ -87,7 +88,7 @@ class ESDFProblem:
             raise ValueError(f"{tag}: a custom hess_lag needs the compiled back end (it is generated into its library)")
         self.backend = "python"
 
-    def _build_native(self, make_problem, sizes: dict[str, int], externals: dict[str, str]) -> None:
+    def _build_native(self, make_problem, sizes: dict[str, int], externals: dict[str, str], sources: list[str]) -> None:
         ext_c = [native.esdf_source(sizes), *externals.values()]
         ext_lib = native.compile_library(ext_c, "esdf")
         fns = {k: ca.external(k, str(ext_lib)) for k in (*sizes, *externals)}
@@ -115,9 +116,13 @@ class ESDFProblem:
                 srcs.append(Path(tmp, f"{self.tag}_functions.c").read_text())
         # compiled in the background: the next problem's code generation (and the next
         # library's compiler) runs meanwhile; the first solve or bind waits for it
-        self._lib_future = native.compile_library_async([*srcs, *ext_c], self.tag)
+        self._lib_future = native.compile_library_async([*srcs, *sources, *ext_c], self.tag)
         if hess is not None:
             self.base_opts["ipopt.hessian_approximation"] = "exact"  # reads nlp_hess_l from the library
+
+    def library(self):
+        """The compiled library (ctypes), for callers of its own C functions (``sources``)."""
+        return self._native_lib()
 
     def _native_lib(self):
         """The compiled library, once (waits for its compiler; a compiler error is raised here)."""

@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 
 from planner import costs as C
-from planner.backend.newton import BoxNewton
+from planner.backend.newton import CompiledNewton
 from planner.backend.problem import ESDFProblem
 from planner.backend.self_collision import SelfCollisionTerms
 from planner.robot import kinematics as K
@@ -59,7 +59,7 @@ class SeedResult:
 
 #: after an iterate passes the cheap tests (goal, spheres) but not the base footprint or the
 #: exact check, the next such iterate is tested again only this many iterations later (or
-#: at the last): the exact check costs as much as about two Newton iterations
+#: at the last): the exact check costs as much as about three Newton iterations
 RECHECK_EVERY = 5
 
 
@@ -82,21 +82,25 @@ class WholeBodyIK:
         # exact Hessians where the ESDF is compiled: 9 variables, ~10 Newton steps instead of
         # hundreds of L-BFGS ones
         self.problem = ESDFProblem("ik", self._make_problem, {self._esdf_name: S}, opts, cfg.backend,
-                                   native_opts={"ipopt.hessian_approximation": "exact"}, ipopt=ipopt)  # fmt: skip
+                                   native_opts={"ipopt.hessian_approximation": "exact"}, ipopt=ipopt,
+                                   sources=[CompiledNewton.source("ik_fgh", "ik_f", 9, 2)])  # fmt: skip
         self._use_newton = not ipopt and self.problem.backend == "native"
         self.solver = None if self._use_newton else self.problem.solver({})
-        self._newton: BoxNewton | None = None
+        self._newton: CompiledNewton | None = None
+
+    #: the Newton method's settings. A seed whose objective fell by less than 0.3 % over its
+    #: last 5 iterations without passing is given up (IPOPT's acceptable_iter /
+    #: acceptable_obj_change_tol in kind): a third of the IK's time went to such seeds, for 1
+    #: of 129 accepted calls. The gate is the cheap part of the acceptance test (goal error,
+    #: spheres' clearance: outputs of ik_fgh); the rest (footprint, python-fcl) runs where it opens
+    NEWTON = {"slow_window": 5, "slow_rtol": 3e-3, "gate": (GOAL_TOL_M, CLEARANCE_MIN_M, RECHECK_EVERY)}
 
     @property
-    def newton(self) -> BoxNewton | None:
+    def newton(self) -> CompiledNewton | None:
         """The Newton method over the compiled functions (None: IPOPT solves). Built on first
         use, so the library compiles in the background until then."""
         if self._use_newton and self._newton is None:
-            fgh, f = self.problem.compiled("ik_fgh"), self.problem.compiled("ik_f")
-            # a seed whose objective fell by less than 0.3 % over its last 5 iterations
-            # without passing is given up (IPOPT's acceptable_iter / acceptable_obj_change_tol
-            # in kind): a third of the IK's time went to such seeds; 1 of 129 accepted calls lost
-            self._newton = BoxNewton(fgh, f, 9, int(self.cfg.ik_max_iter), slow_window=5, slow_rtol=3e-3)
+            self._newton = CompiledNewton(self.problem.library(), "ik_fgh", 9, int(self.cfg.ik_max_iter), **self.NEWTON)
         return self._newton
 
     def _make_problem(self, esdf_fns: dict) -> dict:
@@ -199,21 +203,16 @@ class WholeBodyIK:
             clear = robot_clearance(self.robot, esdf, q)
             ok = err <= GOAL_TOL_M and clear >= CLEARANCE_MIN_M and full(q)
             return SeedResult(q, err, clear, ok, int(self.solver.stats()["iter_count"]), "ipopt")
-        tested: list = [-RECHECK_EVERY, None]  # iteration and iterate of the last footprint / exact test
-        cap = newton.max_iter
+        tested: list = [None]  # the iterate of the last footprint / exact test
 
-        def stop(q, aux, it) -> bool:
-            if aux[0][0] > GOAL_TOL_M or aux[1][0] < CLEARANCE_MIN_M:
-                return False
-            if it - tested[0] < RECHECK_EVERY and it < cap:
-                return False
-            tested[:] = it, q
+        def stop(q, aux, it) -> bool:  # asked where the gate (goal, spheres) is open
+            tested[0] = q
             return full(q)
 
         self.problem.bind(esdf)
         r = newton.solve(q0, p, self.lbx, self.ubx, stop)
         err, clear = float(r.aux[0][0]), float(r.aux[1][0])
         ok = r.status == "stopped"
-        if not ok and err <= GOAL_TOL_M and clear >= CLEARANCE_MIN_M and tested[1] is not r.x:
+        if not ok and err <= GOAL_TOL_M and clear >= CLEARANCE_MIN_M and not (tested[0] is not None and np.array_equal(tested[0], r.x)):
             ok = full(r.x)  # converged or stalled between two tests: test the answer
         return SeedResult(r.x, err, clear, ok, r.iterations, r.status)

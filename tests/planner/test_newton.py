@@ -9,7 +9,7 @@ from scipy.optimize import minimize, minimize_scalar
 
 from planner import costs as C
 from planner.backend import native
-from planner.backend.newton import BoxNewton
+from planner.backend.newton import BoxNewton, CompiledNewton
 from planner.frontend import ik as IKM
 from planner.robot import kinematics as K
 from planner.tasks import robot_clearance
@@ -188,3 +188,49 @@ def test_newton_ik_solutions_pass_the_independent_checks(planner, proc_scene, ro
         assert not world.in_collision(checker.rcm, q)
         assert np.all(q[3:] >= robot.arm_lower - 1e-12) and np.all(q[3:] <= robot.arm_upper + 1e-12)
     assert found >= 3
+
+
+@pytest.mark.parametrize("gate", [None, (0.5, -1.0, 2)])
+def test_the_gate_asks_stop_only_where_it_opens(gate):
+    fgh, f = _numpy_problem(*_rosenbrock())  # aux[0] = x[0]; a second aux column for the gate
+    fgh2 = lambda x, p: [*fgh(x, p), np.array([0.0])]
+    asked = []
+    BoxNewton(fgh2, f, 2, max_iter=30, gate=gate).solve(np.array([-1.2, 1.0]), np.zeros(0), -INF, INF,
+                                                        lambda x, aux, it: asked.append((it, aux[0][0])) or False)
+    if gate is None:
+        assert [it for it, _ in asked] == list(range(len(asked)))  # every iterate
+    else:
+        its = [it for it, _ in asked]
+        assert all(a <= 0.5 for _, a in asked) and all(b - a >= 2 for a, b in zip(its, its[1:]))
+
+
+@pytestmark_native
+@pytest.mark.slow
+def test_the_c_loop_follows_the_numpy_reference(ik_fns, proc_scene):
+    """CompiledNewton (box_newton.c) against BoxNewton over the same compiled functions, on
+    IK seeds of real targets: the same status, iterations and answer."""
+    ik, fgh, f = ik_fns
+    ref = BoxNewton(fgh, f, 9, ik.newton.max_iter, **ik.NEWTON)
+    q, rng = _random_configs(ik, proc_scene, 16, seed=3)
+    same_path = 0
+    for k, qi in enumerate(q):
+        gp = K.goal_points(ik.robot, qi)
+        q0 = qi + np.concatenate([rng.normal(0, 0.3, 3), rng.normal(0, 0.4, 6)])
+        q0[3:] = np.clip(q0[3:], ik.lbx[3:], ik.ubx[3:])
+        p = np.concatenate([gp.T.reshape(-1, order="F"), q0])
+        stop = (lambda x, aux, it: it >= 4) if k % 2 else None  # paused and resumed, or not
+        a = ref.solve(q0, p, ik.lbx, ik.ubx, stop)
+        b = ik.newton.solve(q0, p, ik.lbx, ik.ubx, stop)
+        assert (b.status, b.iterations) == (a.status, a.iterations)
+        np.testing.assert_allclose(b.x, a.x, atol=1e-7)
+        np.testing.assert_allclose(b.aux[0], a.aux[0], atol=1e-9)
+        same_path += b.f_evals == a.f_evals
+    assert same_path >= 12  # rejected trial steps too, but for rounding at a ratio test's edge
+
+
+@pytestmark_native
+@pytest.mark.slow
+def test_the_c_loop_checks_its_inputs(ik_fns):
+    ik, _, _ = ik_fns
+    with pytest.raises(ValueError, match="9 values"):
+        ik.newton.solve(np.zeros(8), np.zeros(21), ik.lbx, ik.ubx)
