@@ -4,7 +4,8 @@ Why not IPOPT: the IK has 9 variables and box bounds only. IPOPT spends about 0.
 own per iteration on it (barrier, filter line search, sparse linear algebra for a 9 x 9
 system), as much as evaluating the compiled objective, gradient and Hessian. Here one
 iteration is one call of a compiled ``fgh(x, p) -> (f, grad, Hessian, *aux)`` and usually
-one of ``f(x, p)``, with a few numpy operations between.
+one of ``f(x, p)``, with a 9 x 9 eigen-decomposition between: 0.25 ms per iteration in C
+against IPOPT's 0.56 (``benchmarks/profile_tasks.py``).
 
 The method (Nocedal & Wright, ch. 4 and 16.7, in its simplest form):
 
