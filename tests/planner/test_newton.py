@@ -94,7 +94,7 @@ def test_slow_progress_gives_up_and_the_cap_binds():
 
 
 # ----------------------------------------------------------------------------- the IK's compiled functions
-pytestmark_native = pytest.mark.skipif(native.compiler() is None, reason="no C compiler")
+needs_compiler = pytest.mark.skipif(native.compiler() is None, reason="no C compiler")
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,7 @@ def _random_configs(ik, proc_scene, n, seed=0):
     return q, rng
 
 
-@pytestmark_native
+@needs_compiler
 @pytest.mark.slow
 def test_compiled_ik_outputs_equal_the_numpy_kinematics_and_esdf(ik_fns, proc_scene):
     ik, fgh, f = ik_fns
@@ -130,7 +130,7 @@ def test_compiled_ik_outputs_equal_the_numpy_kinematics_and_esdf(ik_fns, proc_sc
         assert f(qi, p)[0][0] == pytest.approx(out[0][0], rel=1e-12)
 
 
-@pytestmark_native
+@needs_compiler
 @pytest.mark.slow
 def test_compiled_ik_gradient_and_hessian_match_finite_differences(ik_fns, proc_scene):
     ik, fgh, f = ik_fns
@@ -147,7 +147,7 @@ def test_compiled_ik_gradient_and_hessian_match_finite_differences(ik_fns, proc_
         np.testing.assert_allclose(H, H.T, atol=1e-9)
 
 
-@pytestmark_native
+@needs_compiler
 @pytest.mark.slow
 def test_compiled_call_equals_casadis_own_evaluation_and_checks_its_inputs(ik_fns, proc_scene):
     ik, fgh, f = ik_fns
@@ -167,7 +167,7 @@ def test_compiled_call_equals_casadis_own_evaluation_and_checks_its_inputs(ik_fn
         fgh(q[2])
 
 
-@pytestmark_native
+@needs_compiler
 @pytest.mark.slow
 def test_newton_ik_solutions_pass_the_independent_checks(planner, proc_scene, robot):
     """Accepted IK answers: the goal reached (numpy FK), spheres within the allowance (numpy
@@ -204,7 +204,7 @@ def test_the_gate_asks_stop_only_where_it_opens(gate):
         assert all(a <= 0.5 for _, a in asked) and all(b - a >= 2 for a, b in zip(its, its[1:]))
 
 
-@pytestmark_native
+@needs_compiler
 @pytest.mark.slow
 def test_the_c_loop_follows_the_numpy_reference(ik_fns, proc_scene):
     """CompiledNewton (box_newton.c) against BoxNewton over the same compiled functions, on
@@ -228,7 +228,7 @@ def test_the_c_loop_follows_the_numpy_reference(ik_fns, proc_scene):
     assert same_path >= 12  # rejected trial steps too, but for rounding at a ratio test's edge
 
 
-@pytestmark_native
+@needs_compiler
 @pytest.mark.slow
 def test_the_c_loop_checks_its_inputs(ik_fns):
     ik, _, _ = ik_fns
