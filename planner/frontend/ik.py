@@ -90,8 +90,8 @@ class WholeBodyIK:
 
     #: the Newton method's settings. A seed whose objective fell by less than 0.3 % over its
     #: last 5 iterations without passing is given up (IPOPT's acceptable_iter /
-    #: acceptable_obj_change_tol in kind): a third of the IK's time went to such seeds, for 1
-    #: of 129 accepted calls. The gate is the cheap part of the acceptance test (goal error,
+    #: acceptable_obj_change_tol in kind): a quarter of the IK's time went to such seeds, for 1
+    #: of 129 accepted calls (338 replayed calls). The gate is the cheap part of the acceptance test (goal error,
     #: spheres' clearance: outputs of ik_fgh); the rest (footprint, python-fcl) runs where it opens
     NEWTON = {"slow_window": 5, "slow_rtol": 3e-3, "gate": (GOAL_TOL_M, CLEARANCE_MIN_M, RECHECK_EVERY)}
 
