@@ -138,12 +138,14 @@ class CompiledNewton(BoxNewton):
     goes on from the same iterate. Needs the library that ``source()`` was compiled into."""
 
     STATUS = {1: "converged", 2: "stalled", 3: "max_iter", 4: "slow"}
+    #: fgh's auxiliary outputs after (f, grad, H): two scalars, the ones the gate reads
+    N_AUX = 2
 
     @staticmethod
-    def source(fgh_name: str, f_name: str, n: int, n_aux: int) -> str:
-        """The loop's C source for these functions (scalar auxiliary outputs)."""
+    def source(fgh_name: str, f_name: str, n: int) -> str:
+        """The loop's C source for these functions (``fgh`` with N_AUX scalar auxiliary outputs)."""
         s = _SRC.read_text()
-        for k, v in {"@FGH@": fgh_name, "@F@": f_name, "@N@": str(int(n)), "@NAUX@": str(int(n_aux))}.items():
+        for k, v in {"@FGH@": fgh_name, "@F@": f_name, "@N@": str(int(n)), "@NAUX@": str(CompiledNewton.N_AUX)}.items():
             s = s.replace(k, v)
         return s
 
@@ -152,7 +154,6 @@ class CompiledNewton(BoxNewton):
         self._c = getattr(lib, f"rlmm_newton_{fgh_name}")
         self._c.argtypes = [ctypes.c_void_p] * 7 + [ctypes.c_int]
         self._c.restype = ctypes.c_int
-        self._n_aux = 2  # the gate reads aux[0] and aux[1]; box_newton.c is built with NAUX = 2
         le, ge, recheck = self.gate if self.gate else (-np.inf, np.inf, 1)
         self._opts = np.array([self.max_iter, self.gtol, self.lam0, self.eig_floor, self.slow_window, self.slow_rtol,
                                le, ge, recheck], float)  # fmt: skip
@@ -165,14 +166,14 @@ class CompiledNewton(BoxNewton):
             raise ValueError(f"CompiledNewton: x0, lb, ub must have {self.n} values")
         opts = self._opts if stop is not None else np.concatenate([self._opts[:6], [-np.inf, np.inf, 1]])
         state = np.zeros(5 + self.max_iter + 1)
-        out = np.zeros(1 + self._n_aux)
+        out = np.zeros(1 + self.N_AUX)
         ptrs = [a.ctypes.data for a in (x, p, lb, ub, opts, state, out)]
         resume = 0
         while True:
             code = self._c(*ptrs, resume)
             if code < 0:
                 raise RuntimeError("CompiledNewton: a function evaluation failed")
-            aux = [out[1 + k : 2 + k].copy() for k in range(self._n_aux)]
+            aux = [out[1 + k : 2 + k].copy() for k in range(self.N_AUX)]
             if code == 0:  # paused where the gate is open: the caller's test decides
                 if stop(x.copy(), aux, int(state[1])):
                     return NewtonResult(x, float(out[0]), aux, int(state[1]), int(state[2]), "stopped")

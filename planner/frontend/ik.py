@@ -83,7 +83,7 @@ class WholeBodyIK:
         # hundreds of L-BFGS ones
         self.problem = ESDFProblem("ik", self._make_problem, {self._esdf_name: S}, opts, cfg.backend,
                                    native_opts={"ipopt.hessian_approximation": "exact"}, ipopt=ipopt,
-                                   sources=[CompiledNewton.source("ik_fgh", "ik_f", 9, 2)])  # fmt: skip
+                                   sources=[CompiledNewton.source("ik_fgh", "ik_f", 9)])  # fmt: skip
         self._use_newton = not ipopt and self.problem.backend == "native"
         self.solver = None if self._use_newton else self.problem.solver({})
         self._newton: CompiledNewton | None = None
