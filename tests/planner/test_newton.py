@@ -195,13 +195,15 @@ def test_the_gate_asks_stop_only_where_it_opens(gate):
     fgh, f = _numpy_problem(*_rosenbrock())  # aux[0] = x[0]; a second aux column for the gate
     fgh2 = lambda x, p: [*fgh(x, p), np.array([0.0])]
     asked = []
-    BoxNewton(fgh2, f, 2, max_iter=30, gate=gate).solve(np.array([-1.2, 1.0]), np.zeros(0), -INF, INF,
-                                                        lambda x, aux, it: asked.append((it, aux[0][0])) or False)
+    r = BoxNewton(fgh2, f, 2, max_iter=30, gate=gate).solve(np.array([-1.2, 1.0]), np.zeros(0), -INF, INF,
+                                                            lambda x, aux, it: asked.append((it, aux[0][0])) or False)
+    its = [it for it, _ in asked]
     if gate is None:
-        assert [it for it, _ in asked] == list(range(len(asked)))  # every iterate
+        assert its == list(range(r.iterations + 1))  # every iterate, x0 and the last included
     else:
-        its = [it for it, _ in asked]
         assert all(a <= 0.5 for _, a in asked) and all(b - a >= 2 for a, b in zip(its, its[1:]))
+        assert its[0] == 0 and len(its) >= 3  # x0 (x = -1.2) and later iterates below 0.5 were asked
+        assert r.x[0] > 0.5 and its[-1] < r.iterations  # the end, past the gate, was not
 
 
 @needs_compiler
