@@ -2,8 +2,8 @@
 planners for a differential-drive base, on the same tasks, with the same checker.
 
 Run from the checkout root: ``PYTHONPATH=. python benchmarks/bench_planner.py --tasks 100 --scenes 5``
-(``--planners a,b,c,d,e``, ``--feasibility-time 30 --feasibility-tasks 30`` for the
-independent feasibility denominator). The pieces live in ``benchmarks/planner_bench/``:
+(``--planners a,b,c,d,e``, ``--feasibility-time 30`` for the independent feasibility
+denominator). The pieces live in ``benchmarks/planner_bench/``:
 what each planner is and how it is judged is in ``runner.py``'s docstring.
 
 Prints one Markdown table with the planners side by side and writes it (with the command,
@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # planner_bench, whatever the working directory
 from planner_bench.report import load_average, machine, report_md, summarize  # noqa: E402
-from planner_bench.runner import run_benchmark  # noqa: E402
+from planner_bench.runner import FEASIBILITY_METHODS, run_benchmark  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TITLE = "# Planner benchmark (issues 4, 18)\n\n"
@@ -110,8 +110,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ompl-simplify", type=float, default=1.0, help="simplifySolution time limit (s)")
     ap.add_argument("--bit-times", default="1,10", help="BIT* budgets (s) of planners d and e")
     ap.add_argument("--peer-tasks", type=int, default=None, help="run the OMPL peers on this many tasks (spread evenly; default all)")
-    ap.add_argument("--feasibility-time", type=float, default=0.0, help="BIT* budget (s) of the independent feasibility check (0: off)")
+    ap.add_argument("--feasibility-time", type=float, default=0.0,
+                    help="budget (s) per task of each independent feasibility oracle, per stage for decoupled (0: off)")
+    ap.add_argument("--feasibility-methods", default="decoupled",
+                    help="comma-separated oracles, run in this order (each skips tasks an earlier one proved): decoupled "
+                    "(RRT-Connect: drive with the arm held, then reach with the base standing), bitstar (BIT* in Reeds-Shepp x R^6)")  # fmt: skip
     ap.add_argument("--feasibility-tasks", type=int, default=None, help="decide feasibility on this many tasks (spread evenly; default all)")
+    ap.add_argument("--feasibility-cuspfree", action="store_true",
+                    help="also run the drive-then-reach oracle with a forward-only (Dubins) drive on every judged task: "
+                    "high quality over the tasks where a path without a cusp exists")
     ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU (default: the last CPU of the affinity set; -1: don't pin)")
     ap.add_argument("--sample-workers", type=int, default=1, help="processes for task sampling only (planning is always one process)")
     ap.add_argument("--rerender", type=Path, default=None, metavar="JSON", help="recompute the summary and Markdown from a results JSON's records")
@@ -134,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.feasibility_time < 0 or args.ompl_time <= 0 or args.ompl_simplify < 0:
         ap.error("--feasibility-time, --ompl-time and --ompl-simplify must be positive (--feasibility-time 0: off)")
     bit_times = _floats(args.bit_times, 2, "--bit-times", ap)
+    methods = tuple(m.strip() for m in args.feasibility_methods.split(",") if m.strip())
+    if not methods or set(methods) - set(FEASIBILITY_METHODS) or len(set(methods)) < len(methods):
+        ap.error(f"--feasibility-methods: use a comma-separated subset of {','.join(FEASIBILITY_METHODS)} (got {args.feasibility_methods!r})")
     if args.rerender is not None:
         return rerender(args.rerender, args.out)
     pinned = None
@@ -147,7 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore")
     res = run_benchmark(args.tasks, args.scenes, args.seed, planners, None if args.no_cache else args.cache_dir,
                         args.ompl_time, args.ompl_simplify, bit_times, args.peer_tasks, args.feasibility_time,
-                        args.feasibility_tasks, not args.no_progress, args.sample_workers, pinned, planner_options)  # fmt: skip
+                        args.feasibility_tasks, not args.no_progress, args.sample_workers, pinned, planner_options, methods,
+                        args.feasibility_cuspfree)  # fmt: skip
     command = "PYTHONPATH=. python benchmarks/bench_planner.py " + " ".join(sys.argv[1:] if argv is None else argv)
     mach = machine()
     res["meta"].update(command=command, machine=mach, git_head=_git_head(), load_end=load_average())

@@ -62,6 +62,49 @@ def bisection_order(n: int) -> np.ndarray:
     return np.asarray(order, float) / n
 
 
+def _forward(qa: np.ndarray, qb: np.ndarray) -> float:
+    """The base's displacement from ``qa`` to ``qb`` along their mean heading (its sign is
+    the drive direction)."""
+    th = 0.5 * (qa[2] + qb[2] + 2 * math.pi * round((qa[2] - qb[2]) / (2 * math.pi)))
+    return float((qb[0] - qa[0]) * math.cos(th) + (qb[1] - qa[1]) * math.sin(th))
+
+
+def dense_path(space, states: list, to_q) -> np.ndarray:
+    """The configurations along a path through ``states``, each motion sampled at
+    ``DENSE_STEP_M`` of the space's distance, with every change of drive direction inside
+    a motion (a Reeds-Shepp cusp) found by bisection and sampled exactly.
+
+    Why: a sample interval that straddles a cusp holds a forward and a backward piece, so
+    its chord is short while the heading turns, which reads as a curvature and slip
+    violation that the path does not have (the expert's chunks snap to their cusps the
+    same way, ``datagen.chunks.snap_to_cusps``)."""
+    tmp = space.allocState()
+
+    def at(a, b, t: float) -> np.ndarray:
+        space.interpolate(a, b, float(t), tmp)
+        return to_q(tmp)
+
+    def drive(a, b, t: float) -> float:  # sign of the base's velocity at t (0: standing)
+        t0, t1 = (t, t + 1e-6) if t < 1.0 else (t - 1e-6, t)
+        f = _forward(at(a, b, t0), at(a, b, t1))
+        return 0.0 if abs(f) < 1e-12 else math.copysign(1.0, f)
+
+    out = [to_q(states[0])]
+    for a, b in zip(states[:-1], states[1:]):
+        n = max(1, int(math.ceil(space.distance(a, b) / DENSE_STEP_M)))
+        ts = np.linspace(0.0, 1.0, n + 1)
+        dirs = [drive(a, b, t) for t in ts]
+        for k in range(1, n + 1):
+            if dirs[k - 1] * dirs[k] < 0:  # the drive direction flips inside this sample interval
+                lo, hi = ts[k - 1], ts[k]
+                for _ in range(40):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if drive(a, b, mid) == dirs[k - 1] else (lo, mid)
+                out.append(at(a, b, 0.5 * (lo + hi)))
+            out.append(at(a, b, ts[k]))
+    return np.array(out)
+
+
 class OMPLPeer:
     """One OMPL planner in the Reeds-Shepp x R^6 space, from ``task.start_q`` to
     ``task.goal_q`` (the IK goal configuration the expert's front end also uses: OMPL plans
@@ -108,17 +151,25 @@ class OMPLPeer:
         return not (self.self_collision and self_collision(self._checker, Q))
 
     # ------------------------------------------------------------------ solving
-    def _space(self, scene, q0: np.ndarray, q1: np.ndarray):
+    def _base_space(self, scene, q0: np.ndarray, q1: np.ndarray, forward_only: bool = False):
+        """SE(2) at the turning radius over the scene's bounds (and both poses): Reeds-Shepp
+        (forward and reverse), or Dubins (forward only, so a path has no cusp)."""
         from ompl import base as ob
 
-        rs = ob.ReedsSheppStateSpace(self.radius_m)
+        space = ob.DubinsStateSpace(self.radius_m, False) if forward_only else ob.ReedsSheppStateSpace(self.radius_m)
         lo, hi = np.asarray(scene.bounds[0][:2], float), np.asarray(scene.bounds[1][:2], float)
         lo, hi = np.minimum(lo, np.minimum(q0[:2], q1[:2])), np.maximum(hi, np.maximum(q0[:2], q1[:2]))
         b = ob.RealVectorBounds(2)
         for i in range(2):
             b.setLow(i, float(lo[i]))
             b.setHigh(i, float(hi[i]))
-        rs.setBounds(b)
+        space.setBounds(b)
+        return space
+
+    def _space(self, scene, q0: np.ndarray, q1: np.ndarray):
+        from ompl import base as ob
+
+        rs = self._base_space(scene, q0, q1)
         arm = ob.RealVectorStateSpace(6)
         ab = ob.RealVectorBounds(6)
         for i in range(6):
@@ -130,40 +181,25 @@ class OMPLPeer:
         space.addSubspace(arm, ARM_WEIGHT_M_PER_RAD)
         return space, rs
 
-    def solve(self, scene, world, checker, task) -> dict:
-        """Plan one task. Returns timings, the OMPL status, counters and ``path`` (the dense
-        ``[M, 9]`` configurations along the returned path, or None without an exact one)."""
+    def _plan(self, space, to_q, set_q, bound, qa: np.ndarray, qb: np.ndarray, name: str, simplify: bool,
+              time_limit_s: float, direct_first: bool = False) -> dict:  # fmt: skip
+        """One OMPL query in ``space`` from ``qa`` to ``qb`` (9-D configurations; ``to_q`` /
+        ``set_q`` map a state to and from one). ``bound(a, b)`` bounds each coordinate's change
+        along the motion between two configurations (``max_displacement``'s input).
+        ``direct_first``: the direct motion (one Reeds-Shepp / Dubins curve, one straight arm
+        motion), if valid, is the path, with no planner run. Returns the status, timings and
+        ``path`` (the states of the returned path, or None)."""
         from ompl import base as ob, geometric as og
 
-        self._world, self._checker, self._rcm = world, checker, checker.rcm
-        q0 = np.asarray(task.start_q, float)
-        q1 = np.asarray(task.goal_q, float)
-        space, rs = self._space(scene, q0, q1)
         ss = og.SimpleSetup(space)
         si = ss.getSpaceInformation()
         peer = self
-
-        def to_q(s) -> np.ndarray:
-            b, a = s[0], s[1]
-            return np.array([b.getX(), b.getY(), b.getYaw(), *(a[i] for i in range(6))])
-
-        def set_q(s, q) -> None:
-            s[0].setXY(float(q[0]), float(q[1]))
-            s[0].setYaw(float((q[2] + math.pi) % (2 * math.pi) - math.pi))  # SO(2) bounds: [-pi, pi)
-            for i in range(6):
-                s[1][i] = float(q[3 + i])
-
         tmp = space.allocState()
 
         class MV(ob.MotionValidator):
             def checkMotion(self, s1, s2, *rest):  # noqa: N802 - OMPL's name
                 peer.n_motion_checks += 1
-                a, z = to_q(s1), to_q(s2)
-                L = rs.distance(s1[0], s2[0])  # the base's Reeds-Shepp arc length
-                bound = np.zeros(9)
-                bound[0], bound[2] = L, L / peer.radius_m  # heading turns at most kappa_max per metre
-                bound[3:] = z[3:] - a[3:]
-                n = max(1, int(math.ceil(float(peer._rcm.max_displacement(np.zeros(9), bound)) / MOTION_STEP_M)))
+                n = max(1, int(math.ceil(float(peer._rcm.max_displacement(np.zeros(9), bound(s1, s2))) / MOTION_STEP_M)))
                 t = bisection_order(n)  # s2 first, as OMPL's discrete validator
                 Q = np.empty((n, 9))
                 for k, tk in enumerate(t):
@@ -179,10 +215,9 @@ class OMPLPeer:
         si.setMotionValidator(mv)
         self._mv = mv  # keep the Python object alive while OMPL holds it
         s0, s1 = space.allocState(), space.allocState()
-        set_q(s0, q0)
-        set_q(s1, q1)
+        set_q(s0, qa)
+        set_q(s1, qb)
         ss.setStartAndGoalStates(s0, s1)
-        name, simplify = KINDS[self.kind]
         if name == "BITstar":
             # path length, wrapped: OMPL's direct informed sampler for path length rejects
             # compound spaces, the wrapper falls back to its generic rejection sampler
@@ -190,10 +225,12 @@ class OMPLPeer:
             obj.addObjective(ob.PathLengthOptimizationObjective(si), 1.0)
             self._obj = obj
             ss.setOptimizationObjective(obj)
+        t0 = time.perf_counter()
+        if direct_first and mv.checkMotion(s0, s1):
+            return {"status": "direct", "exact": True, "plan_s": time.perf_counter() - t0, "simplify_s": 0.0, "states_raw": 2,
+                    "states_out": 2, "path": dense_path(space, [s0, s1], to_q)}  # fmt: skip
         ss.setPlanner(getattr(og, name)(si))
-        self.n_state_checks = self.n_motion_checks = 0
-        c0, t0 = time.process_time(), time.perf_counter()
-        status = ss.solve(self.time_limit_s)
+        status = ss.solve(float(time_limit_s))
         t_plan = time.perf_counter() - t0
         exact = bool(ss.haveExactSolutionPath())
         t_simp, n_raw, n_out, path = 0.0, 0, 0, None
@@ -205,13 +242,195 @@ class OMPLPeer:
                 t_simp = time.perf_counter() - t1
             p = ss.getSolutionPath()
             n_out = p.getStateCount()
-            length = float(p.length())
-            p.interpolate(max(n_out, int(math.ceil(length / DENSE_STEP_M)) + 1))
-            path = np.array([to_q(p.getState(k)) for k in range(p.getStateCount())])
-            path[:, 2] = np.unwrap(path[:, 2])
-            path[:, 2] += 2 * math.pi * round((q0[2] - path[0, 2]) / (2 * math.pi))  # on the start's heading branch
-            path[0] = q0  # bit-exact start (OMPL wraps the heading into [-pi, pi))
-        cpu = time.process_time() - c0
-        return {"status": str(status), "exact": exact, "plan_s": t_plan, "simplify_s": t_simp, "time_s": t_plan + t_simp,
-                "cpu_s": cpu, "states_raw": n_raw, "states_out": n_out, "path": path,
+            path = dense_path(space, [p.getState(k) for k in range(n_out)], to_q)
+        return {"status": str(status), "exact": exact, "plan_s": t_plan, "simplify_s": t_simp, "states_raw": n_raw,
+                "states_out": n_out, "path": path}  # fmt: skip
+
+    def _bind(self, world, checker) -> None:
+        self._world, self._checker, self._rcm = world, checker, checker.rcm
+        self.n_state_checks = self.n_motion_checks = 0
+
+    @staticmethod
+    def _on_start_branch(path: np.ndarray, q0: np.ndarray) -> np.ndarray:
+        """Headings unwrapped onto the start's branch, and the start bit-exact (OMPL wraps
+        the heading into [-pi, pi))."""
+        path = path.copy()
+        path[:, 2] = np.unwrap(path[:, 2])
+        path[:, 2] += 2 * math.pi * round((q0[2] - path[0, 2]) / (2 * math.pi))
+        path[0] = q0
+        return path
+
+    def solve(self, scene, world, checker, task) -> dict:
+        """Plan one task. Returns timings, the OMPL status, counters and ``path`` (the dense
+        ``[M, 9]`` configurations along the returned path, or None without an exact one)."""
+        self._bind(world, checker)
+        q0 = np.asarray(task.start_q, float)
+        q1 = np.asarray(task.goal_q, float)
+        space, rs = self._space(scene, q0, q1)
+
+        def to_q(s) -> np.ndarray:
+            b, a = s[0], s[1]
+            return np.array([b.getX(), b.getY(), b.getYaw(), *(a[i] for i in range(6))])
+
+        def set_q(s, q) -> None:
+            _set_pose(s[0], q)
+            for i in range(6):
+                s[1][i] = float(q[3 + i])
+
+        def bound(s1, s2) -> np.ndarray:
+            b = np.zeros(9)
+            L = rs.distance(s1[0], s2[0])  # the base's Reeds-Shepp arc length
+            b[0], b[2] = L, L / self.radius_m  # heading turns at most kappa_max per metre
+            b[3:] = [s2[1][i] - s1[1][i] for i in range(6)]
+            return b
+
+        name, simplify = KINDS[self.kind]
+        c0 = time.process_time()
+        r = self._plan(space, to_q, set_q, bound, q0, q1, name, simplify, self.time_limit_s)
+        if r["path"] is not None:
+            r["path"] = self._on_start_branch(r["path"], q0)
+        return {**r, "time_s": r["plan_s"] + r["simplify_s"], "cpu_s": time.process_time() - c0,
+                "state_checks": self.n_state_checks, "motion_checks": self.n_motion_checks}  # fmt: skip
+
+
+def _set_pose(s, q) -> None:
+    """An SE(2) (Reeds-Shepp) state from a configuration's base pose."""
+    s.setXY(float(q[0]), float(q[1]))
+    s.setYaw(float((q[2] + math.pi) % (2 * math.pi) - math.pi))  # SO(2) bounds: [-pi, pi)
+
+
+class DecoupledPeer(OMPLPeer):
+    """Reach, drive, reach: an independent feasibility oracle (issue 18). With
+    ``forward_only`` the base drives in OMPL's Dubins space, forward the whole way or, failing
+    that, backing up the whole way, so a path it finds has no cusp: it proves that a cusp-free
+    path exists (a cusp is a kink of the stored chunk).
+
+    The arm carries one pose while the base drives: the start's travel pose, else the goal
+    configuration's joints, else one of the task sampler's travel poses
+    (``planner.tasks.TRAVEL_POSES``), the first that is valid at both the start's and the
+    goal's base pose. The arm first moves to it with the base standing at the start
+    (RRT-Connect in R^6), the base then drives alone in the Reeds-Shepp space to the goal
+    configuration's base pose (RRT-Connect), and the arm moves to the goal joints with the
+    base standing there. Each stage tries the direct motion first (one curve, one straight
+    arm motion), then RRT-Connect + ``simplifySolution``, with the same validity
+    checker and motion resolution as the other peers, so every returned path is
+    collision-free, slip-free and within the turning radius and the joint limits.
+
+    Why: one 9-D query in the compound space is hard for sampling planners (BIT* at 30 s
+    proved 7 of 30 tasks feasible), while its low-dimensional stages are easy, and a path
+    found either way proves the task feasible. The oracle is conservative: a task that
+    needs the arm to move while driving is not proven by it. Its path is judged as a path
+    (``runner.feasibility``), not as the 50-waypoint chunk: the chunk is resampled in base
+    arc length, which folds a reach at a standstill into one step (a property of the
+    dataset's format, not of the task)."""
+
+    def __init__(self, robot, time_limit_s: float, simplify_s: float = 1.0, self_collision: bool = True, seed: int = 0,
+                 forward_only: bool = False) -> None:  # fmt: skip
+        super().__init__(robot, "rrtconnect", time_limit_s, simplify_s, self_collision, seed)
+        self.forward_only = forward_only
+
+    @property
+    def description(self) -> str:
+        drive = "Dubins, forward or else reverse the whole way" if self.forward_only else "Reeds-Shepp"
+        return (f"reach, drive, reach: the direct motion, else RRT-Connect, in R^6 (base standing) and in {drive} (arm held), "
+                f"{self.time_limit_s:g} s per stage + simplifySolution({self.simplify_s:g} s)")
+
+    def _carried_arm(self, q0: np.ndarray, q1: np.ndarray) -> np.ndarray | None:
+        """The first arm pose valid at both base poses (class docstring), or None."""
+        from planner.tasks import TRAVEL_POSES
+
+        for a in (q0[3:], q1[3:], *(np.clip(np.asarray(t, float), self.robot.arm_lower, self.robot.arm_upper) for t in TRAVEL_POSES)):
+            if self._valid(np.array([[*q0[:3], *a], [*q1[:3], *a]])):
+                return np.asarray(a, float)
+        return None
+
+    def _reach(self, pose: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> dict:
+        """The arm from ``a0`` to ``a1`` with the base standing at ``pose``."""
+        from ompl import base as ob
+
+        arm = ob.RealVectorStateSpace(6)
+        ab = ob.RealVectorBounds(6)
+        for i in range(6):
+            ab.setLow(i, float(self.robot.arm_lower[i]))
+            ab.setHigh(i, float(self.robot.arm_upper[i]))
+        arm.setBounds(ab)
+
+        def to_q(s) -> np.ndarray:
+            return np.array([*pose, *(s[i] for i in range(6))])
+
+        def set_q(s, q) -> None:
+            for i in range(6):
+                s[i] = float(q[3 + i])
+
+        def bound(s1, s2) -> np.ndarray:
+            return np.array([0, 0, 0, *(s2[i] - s1[i] for i in range(6))], float)
+
+        return self._plan(arm, to_q, set_q, bound, np.array([*pose, *a0]), np.array([*pose, *a1]), "RRTConnect", True,
+                          self.time_limit_s, direct_first=True)  # fmt: skip
+
+    def _drive(self, scene, q0: np.ndarray, q1: np.ndarray, arm: np.ndarray, reverse: bool = False) -> dict:
+        """The base from ``q0``'s pose to ``q1``'s with the arm held at ``arm``. ``reverse``
+        (forward-only spaces): the base backs up the whole way, planned as a forward drive of
+        the base turned by pi (a reverse-only path has no cusp either)."""
+        rs = self._base_space(scene, q0, q1, self.forward_only)
+        flip = math.pi if reverse else 0.0
+
+        def to_q(s) -> np.ndarray:
+            return np.array([s.getX(), s.getY(), s.getYaw() + flip, *arm])
+
+        def set_q(s, q) -> None:
+            _set_pose(s, [q[0], q[1], q[2] - flip])
+
+        def bound(s1, s2) -> np.ndarray:
+            b = np.zeros(9)
+            L = rs.distance(s1, s2)
+            b[0], b[2] = L, L / self.radius_m
+            return b
+
+        return self._plan(rs, to_q, set_q, bound, np.array([*q0[:3], *arm]), np.array([*q1[:3], *arm]), "RRTConnect", True,
+                          self.time_limit_s, direct_first=True)  # fmt: skip
+
+    def _drive_any(self, scene, q0: np.ndarray, q1: np.ndarray, arm: np.ndarray) -> dict:
+        """``_drive``; in a forward-only space, then backing up the whole way if that fails."""
+        r = self._drive(scene, q0, q1, arm)
+        if r["exact"] or not self.forward_only:
+            return r
+        back = self._drive(scene, q0, q1, arm, reverse=True)
+        for k in ("plan_s", "simplify_s", "states_raw", "states_out"):
+            back[k] += r[k]
+        back["status"] = f"forward: {r['status']}; reverse: {back['status']}"
+        return back
+
+    def solve(self, scene, world, checker, task) -> dict:
+        self._bind(world, checker)
+        q0 = np.asarray(task.start_q, float)
+        q1 = np.asarray(task.goal_q, float)
+        c0 = time.process_time()
+        out = {"exact": False, "path": None, "carried_arm": None}
+        stages: list[tuple[str, dict]] = []
+        carry = self._carried_arm(q0, q1) if self._valid(q0[None]) and self._valid(q1[None]) else None
+        if carry is None:
+            out["status"] = "no arm pose valid at both base poses" if self._valid(q0[None]) and self._valid(q1[None]) else "start or goal invalid"
+        else:
+            out["carried_arm"] = "start" if np.array_equal(carry, q0[3:]) else "goal" if np.array_equal(carry, q1[3:]) else "travel pose"
+            parts = [q0[None]]
+            plan = [("reach", lambda: self._reach(q0[:3], q0[3:], carry))] if not np.array_equal(carry, q0[3:]) else []
+            plan.append(("drive", lambda: self._drive_any(scene, q0, q1, carry)))
+            if not np.array_equal(carry, q1[3:]):
+                plan.append(("reach", lambda: self._reach(parts[-1][-1, :3], carry, q1[3:])))
+            for name, run in plan:
+                r = run()
+                stages.append((name, r))
+                if not r["exact"]:
+                    break
+                piece = self._on_start_branch(r["path"], parts[-1][-1]) if name == "drive" else r["path"].copy()
+                if name == "reach":
+                    piece[:, 2] = parts[-1][-1, 2]  # the base stands on the heading branch it has
+                parts.append(piece[1:])
+            else:
+                out["path"], out["exact"] = np.vstack(parts), True
+            out["status"] = " | ".join(f"{n}: {r['status']}" for n, r in stages)
+        for k in ("plan_s", "simplify_s", "states_raw", "states_out"):
+            out[k] = sum(r[k] for _, r in stages)
+        return {**out, "time_s": out["plan_s"] + out["simplify_s"], "cpu_s": time.process_time() - c0,
                 "state_checks": self.n_state_checks, "motion_checks": self.n_motion_checks}  # fmt: skip

@@ -1,8 +1,8 @@
 """The benchmark's figures and its Markdown report.
 
 Why two denominators: "high quality over all sampled tasks" counts tasks no planner can
-solve against the planner; "over independently feasible tasks" (BIT* with a long budget
-found an Appendix-B path, ``runner.feasibility``) does not, and does not depend on the
+solve against the planner; "over independently feasible tasks" (an oracle other than the
+expert found an Appendix-B path, ``runner.feasibility``) does not, and does not depend on the
 planner being measured. Both are reported; the second only where feasibility was run.
 """
 
@@ -48,6 +48,11 @@ def summarize(records: list[dict], planners: str) -> dict:
         s["success_rate_feasible"], s["high_quality_rate_feasible"] = _rate(feas, "success"), _rate(feas, "high_quality")
         s["dense_success_rate"] = _rate(rs, "dense_success")
         s["success_on_infeasible"] = int(sum(x["success"] for r, x in judged if not r["feasible"]))
+        cf = [(r, x) for r, x in zip(rows, rs) if "cuspfree_feasible" in r]
+        cff = [x for r, x in cf if r["cuspfree_feasible"]]
+        s["cuspfree_judged"], s["cuspfree_tasks"] = len(cf), len(cff)
+        s["high_quality_rate_cuspfree"] = _rate(cff, "high_quality")
+        s["high_quality_without_cuspfree_path"] = int(sum(x["high_quality"] for r, x in cf if not r["cuspfree_feasible"]))
         if p == "a":
             s["converged_rate"] = _rate(rs, "converged")
             s["frontend_median_s"] = float(np.median([x["frontend_s"] for x in rs]))
@@ -113,6 +118,10 @@ def table(summary: dict, planners: str, names: dict[str, str]) -> str:
     row("success on independently feasible tasks", lambda s, p: pct(s["success_rate_feasible"]))
     row("**high quality** on independently feasible tasks", lambda s, p: pct(s["high_quality_rate_feasible"]))
     row("successes on tasks judged infeasible", lambda s, p: str(s["success_on_infeasible"]))
+    if any(s.get("cuspfree_judged") for s in summary.values()):
+        row("tasks with an independent cusp-free path (one drive direction)", lambda s, p: f"{s['cuspfree_tasks']} of {s['cuspfree_judged']}")
+        row("**high quality** on tasks with a cusp-free path", lambda s, p: pct(s["high_quality_rate_cuspfree"]))
+        row("high quality on tasks without one (a path the oracle missed)", lambda s, p: str(s["high_quality_without_cuspfree_path"]))
     row("converged (IPOPT)", lambda s, p: pct(s["converged_rate"]) if p == "a" else "n/a")
     row("mean exact clearance (m) †", lambda s, p: fmt(s["mean_min_clearance_m"], ".4f"))
     row("mean smoothness (m², lower = smoother) †", lambda s, p: fmt(s["mean_smoothness"], ".2e"))
@@ -168,9 +177,16 @@ def report_md(result: dict, command: str, mach: str) -> str:
         md.append(f"OMPL could not be imported ({meta.get('ompl_error')}); the OMPL peers did not run.")
     if meta.get("feasibility"):
         f = meta["feasibility"]
-        md.append(f"\nIndependent feasibility: {f['peer']} on {f['tasks']} tasks (spread evenly), {f['wall_s']:.0f} s wall this run "
-                  "(verdicts cached per task); a task is feasible when that path, or a path of one of the run's OMPL peers, meets Appendix B. "
-                  "The expert's own success does not enter it.")  # fmt: skip
+        oracles = f.get("peers") or {"bitstar": f.get("peer")}  # results written before the drive-then-reach oracle
+        proven = f.get("proven_by", {})
+        md.append(f"\nIndependent feasibility on {f['tasks']} tasks (spread evenly), {f['wall_s']:.0f} s wall this run (verdicts cached "
+                  "per task), by " + "; then ".join(f"{m} ({d}{', proved ' + str(proven[m]) if m in proven else ''})" for m, d in oracles.items())
+                  + ". A task is feasible when an oracle's path, or a path of one of the run's OMPL peers, meets Appendix B (judged on "
+                  "the dense path). The expert's own success does not enter it.")  # fmt: skip
+        if f.get("cuspfree_peer"):
+            md.append(f"Cusp-free paths: {f['cuspfree_peer']}, on every judged task. A cusp (a change of drive direction) is a kink of "
+                      "the stored chunk (`non_smooth`), so these are the tasks on which a high-quality plan is possible as far as an "
+                      "independent planner can tell.")  # fmt: skip
     md += ["", "Not part of the solve time:", ""]
     md.append(f"- task set: {ts['n_tasks']} tasks over {meta['n_scenes']} procedural scenes (seeds 0..{meta['n_scenes'] - 1}), task seed {meta['seed']}; "
               f"{'loaded from the cache' if ts['cached'] else 'sampled'} in {ts['load_or_sample_s']:.1f} s ({ts['sample_workers']} sampling process(es)). Sampling: "

@@ -14,10 +14,10 @@ the 50-waypoint arc-length chunk (``datagen.chunks.resample`` at float32, as
 having found a path.
 
 Feasibility is decided independently of the expert (``feasibility``): a task is feasible
-when BIT* with a long budget, or one of the OMPL peers of the run, finds a path that meets
-Appendix B. Without it,
-"feasible" would be "some planner in the run succeeded", which, with the expert the only
-planner that succeeds often, is the expert's own success.
+when an oracle (``FEASIBILITY_METHODS``: drive-then-reach RRT-Connect, or BIT* in the
+9-D compound space) or one of the OMPL peers of the run finds a path that meets Appendix B.
+Without it, "feasible" would be "some planner in the run succeeded", which, with the expert
+the only planner that succeeds often, is the expert's own success.
 
 Solve time is per trajectory, single-threaded, wall clock (CPU time recorded too); task
 sampling, scene building, NLP building and labelling are reported apart.
@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .peers import OMPLPeer, ompl_available
+from .peers import DecoupledPeer, OMPLPeer, ompl_available
 from .tasks import load_or_sample_tasks, progress_bar, source_hash
 
 DENSE_PER_SEGMENT = 10  # plan.dense() default, as the generator's dense_per_segment
@@ -153,37 +153,80 @@ def feasibility_key(n_tasks: int, n_scenes: int, seed: int) -> str:
     return f"n{n_tasks}_m{n_scenes}_s{seed}_{source_hash(FEASIBILITY_SOURCES)}"
 
 
-def feasibility(robot, tasks: list, time_s: float, seed: int, cache_dir: Path | None, key: str, progress: bool = True) -> dict:
-    """Independent feasibility: BIT* for ``time_s`` per task; ``{task_id: record}`` (the
-    peer record plus ``feasible`` = an Appendix-B-successful path). Each task's result is
-    cached under ``cache_dir`` (``key`` names the task set) as soon as it is known, so a
-    long run that is stopped resumes where it was."""
+#: independent feasibility oracles (``--feasibility-methods``): name -> peer factory(robot, budget s, seed)
+FEASIBILITY_METHODS = {
+    "decoupled": lambda robot, t, seed: DecoupledPeer(robot, t, seed=seed),
+    "bitstar": lambda robot, t, seed: OMPLPeer(robot, "bitstar", t, seed=seed),
+}
+
+
+def _verdicts(peer, name: str, robot, tasks: list, cache: Path | None, progress: bool) -> dict:
+    """``{task_id: record}`` of one oracle on ``tasks``: the peer record plus ``feasible`` (its
+    dense path meets Appendix B), read from the JSONL ``cache`` where known, else planned and
+    appended to it at once (a stopped run resumes where it was)."""
     import json
 
-    path = cache_dir / f"feasibility_{key}_bit{time_s:g}s.jsonl" if cache_dir is not None else None
     done: dict = {}
-    if path is not None and path.exists():
-        for line in path.read_text().splitlines():
+    if cache is not None and cache.exists():
+        for line in cache.read_text().splitlines():
             if line.strip():
                 r = json.loads(line)
                 done[r["task_id"]] = r
     todo = [t for t in tasks if t.task_id not in done]
-    peer = OMPLPeer(robot, "bitstar", time_s, seed=seed)
-    bar = progress_bar(len(todo), f"feasibility (BIT* {time_s:g} s)", progress)
+    bar = progress_bar(len(todo), f"feasibility ({name})", progress)
     try:
         for scene, world, checker, group in scenes_of(robot, todo):
             for task in group:
                 r = run_peer(peer, robot, scene, world, checker, task)
-                r = {"task_id": task.task_id, "feasible": r["success"], **r}
+                r = {"task_id": task.task_id, "feasible": bool(r["dense_success"]), **r}
                 done[task.task_id] = r
-                if path is not None:
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                    with open(path, "a") as f:
+                if cache is not None:
+                    cache.parent.mkdir(parents=True, exist_ok=True)
+                    with open(cache, "a") as f:
                         f.write(json.dumps(_jsonable(r)) + "\n")
                 bar.update(1)
     finally:
         bar.close()
-    return {t.task_id: done[t.task_id] for t in tasks}
+    return {t.task_id: done[t.task_id] for t in tasks if t.task_id in done}
+
+
+def feasibility(robot, tasks: list, time_s: float, seed: int, cache_dir: Path | None, key: str, progress: bool = True,
+                methods: tuple[str, ...] = ("decoupled",), cuspfree: bool = False) -> dict:  # fmt: skip
+    """Independent feasibility: each oracle of ``methods`` (``FEASIBILITY_METHODS``) with a
+    budget of ``time_s`` per task (per stage for ``decoupled``); ``{task_id: record}`` with
+    ``feasible`` (some oracle's path meets Appendix B), ``proven_by`` and each oracle's record
+    under its name. An oracle skips the tasks an earlier one has proven.
+
+    ``cuspfree``: also run the drive-then-reach oracle with a forward-only (Dubins) drive on
+    every task: ``cuspfree_feasible`` says a path without a cusp exists, the tasks on which
+    a high-quality plan is possible at all (a cusp is a ``non_smooth`` kink of the chunk).
+
+    A path is judged as a path (``dense_success``: Appendix B on the dense configurations the
+    oracle returned), not as the dataset's 50-waypoint chunk: the question is whether the
+    task can be done, and the chunk's resampling is the expert's format. Verdicts are cached
+    under ``cache_dir`` per oracle (``key`` names the task set)."""
+    unknown = [m for m in methods if m not in FEASIBILITY_METHODS]
+    if unknown:
+        raise ValueError(f"feasibility methods must be among {sorted(FEASIBILITY_METHODS)}, got {unknown}")
+
+    def cache(tag: str) -> Path | None:
+        return cache_dir / f"feasibility_{key}_{tag}{time_s:g}s.jsonl" if cache_dir is not None else None
+
+    out: dict = {t.task_id: {"task_id": t.task_id, "feasible": False} for t in tasks}
+    for m in methods:
+        todo = [t for t in tasks if not out[t.task_id]["feasible"]]
+        for tid, r in _verdicts(FEASIBILITY_METHODS[m](robot, time_s, seed), m, robot, todo, cache(m), progress).items():
+            out[tid][m] = r
+            out[tid]["feasible"] |= bool(r["feasible"])
+    for r in out.values():
+        r["proven_by"] = [m for m in methods if m in r and r[m]["feasible"]]
+    if cuspfree:
+        peer = DecoupledPeer(robot, time_s, seed=seed, forward_only=True)
+        for tid, r in _verdicts(peer, "cusp-free", robot, tasks, cache("dubins"), progress).items():
+            out[tid]["cuspfree"] = r
+            out[tid]["cuspfree_feasible"] = bool(r["feasible"])
+            out[tid]["feasible"] |= bool(r["feasible"])
+    return out
 
 
 def _jsonable(o):
@@ -202,10 +245,11 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
                   ompl_time_s: float = 2.0, ompl_simplify_s: float = 1.0, bit_times: tuple[float, float] = (1.0, 10.0),
                   peer_tasks: int | None = None, feasibility_time_s: float = 0.0, feasibility_tasks: int | None = None,
                   progress: bool = True, sample_workers: int = 1, pin_cpu: int | None = None,
-                  planner_options: dict | None = None) -> dict:  # fmt: skip
+                  planner_options: dict | None = None, feasibility_methods: tuple[str, ...] = ("decoupled",),
+                  cuspfree: bool = False) -> dict:  # fmt: skip
     """The benchmark's core: sample / load tasks, solve them with ``planners`` (a subset of
-    "abcde"), label everything; with ``feasibility_time_s > 0`` decide feasibility with BIT*
-    on ``feasibility_tasks`` of them (all by default). ``peer_tasks``: the OMPL peers run on
+    "abcde"), label everything; with ``feasibility_time_s > 0`` decide feasibility with the oracles
+    ``feasibility_methods`` on ``feasibility_tasks`` of them (all by default). ``peer_tasks``: the OMPL peers run on
     that evenly spread subset only (all by default). ``planner_options``: top-level
     ``PlannerConfig`` overrides for the expert (the task set is sampled with the defaults, so
     runs with different options plan the same tasks). Returns ``{"records", "summary", "meta"}``."""
@@ -264,11 +308,18 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
     if feasibility_time_s > 0 and meta.get("ompl"):
         sub = feasibility_subset(tasks, feasibility_tasks or len(tasks))
         t0 = time.perf_counter()
-        feas = feasibility(robot, sub, feasibility_time_s, seed, cache_dir, feasibility_key(n_tasks, n_scenes, seed), progress)
+        feas = feasibility(robot, sub, feasibility_time_s, seed, cache_dir, feasibility_key(n_tasks, n_scenes, seed), progress,
+                           feasibility_methods, cuspfree)  # fmt: skip
         meta["feasibility"] = {"time_s": feasibility_time_s, "tasks": len(sub), "wall_s": time.perf_counter() - t0,
-                               "peer": OMPLPeer(robot, "bitstar", feasibility_time_s).description}  # fmt: skip
-        for r in records:  # feasible: the long BIT* run or any OMPL peer of this run met Appendix B (never the expert)
+                               "methods": list(feasibility_methods),
+                               "peers": {m: FEASIBILITY_METHODS[m](robot, feasibility_time_s, seed).description for m in feasibility_methods},
+                               "proven_by": {m: sum(m in f["proven_by"] for f in feas.values()) for m in feasibility_methods}}  # fmt: skip
+        if cuspfree:
+            meta["feasibility"]["cuspfree_peer"] = DecoupledPeer(robot, feasibility_time_s, forward_only=True).description
+        for r in records:  # feasible: an oracle or an OMPL peer of this run found a path that meets Appendix B (never the expert)
             if r["task_id"] in feas:
-                r["feasible"] = bool(feas[r["task_id"]]["feasible"]) or any(r[p]["success"] for p in PEERS if p in r)
+                r["feasible"] = bool(feas[r["task_id"]]["feasible"]) or any(r[p]["dense_success"] for p in PEERS if p in r)
                 r["feasibility"] = feas[r["task_id"]]
+                if "cuspfree_feasible" in feas[r["task_id"]]:
+                    r["cuspfree_feasible"] = feas[r["task_id"]]["cuspfree_feasible"]
     return {"records": records, "summary": summarize(records, planners), "meta": meta}

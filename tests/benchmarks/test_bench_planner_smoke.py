@@ -92,24 +92,172 @@ def test_benchmark_core_a_b(cache_dir):
 def test_ompl_peers_and_feasibility(cache_dir, monkeypatch):
     _need_ompl()
     res = runner.run_benchmark(n_tasks=2, n_scenes=1, seed=0, planners="acd", cache_dir=cache_dir, progress=False,
-                               ompl_time_s=0.5, ompl_simplify_s=0.2, bit_times=(0.3, 0.6), feasibility_time_s=0.3)  # fmt: skip
+                               ompl_time_s=0.5, ompl_simplify_s=0.2, bit_times=(0.3, 0.6), feasibility_time_s=0.3,
+                               feasibility_methods=("decoupled", "bitstar"), cuspfree=True)  # fmt: skip
     _check_summary(res, "acd")
+    assert "Dubins" in res["meta"]["feasibility"]["cuspfree_peer"]
+    md = report.table(res["summary"], "acd", res["meta"]["names"])
+    assert "| **high quality** on tasks with a cusp-free path |" in md
+    meta = res["meta"]["feasibility"]
+    assert meta["methods"] == ["decoupled", "bitstar"] and set(meta["peers"]) == {"decoupled", "bitstar"}
     for r in res["records"]:
-        assert isinstance(r["feasible"], bool) and "status" in r["feasibility"]
-        assert r["feasible"] == (r["feasibility"]["feasible"] or r["c"]["success"] or r["d"]["success"])
+        f = r["feasibility"]
+        assert isinstance(r["feasible"], bool) and "decoupled" in f
+        # an oracle's verdict is its path's Appendix B success; a later oracle only runs where no earlier one proved the task
+        assert f["decoupled"]["feasible"] == f["decoupled"]["dense_success"]
+        assert ("bitstar" in f) == (not f["decoupled"]["feasible"])
+        assert f["feasible"] == (any(f[m]["feasible"] for m in ("decoupled", "bitstar") if m in f) or f["cuspfree_feasible"])
+        assert f["proven_by"] == [m for m in ("decoupled", "bitstar") if m in f and f[m]["feasible"]]
+        assert r["feasible"] == (f["feasible"] or r["c"]["dense_success"] or r["d"]["dense_success"])
+        # a cusp-free path is a path: it proves the task feasible too, and it has no change of drive direction
+        assert r["cuspfree_feasible"] == f["cuspfree"]["feasible"] and (f["feasible"] or not r["cuspfree_feasible"])
         for p in "cd":
             x = r[p]
             assert x["plan_s"] > 0 and x["time_s"] == pytest.approx(x["plan_s"] + x["simplify_s"])
             assert x["state_checks"] > 0  # the fcl validity checker was called
             if x["returned"]:
-                assert "collision" not in x["dense_defects"] and "slip" not in x["dense_defects"]  # same fcl world; RS never slips
+                assert "slip" not in x["dense_defects"] and "curvature" not in x["dense_defects"]  # RS never slips
+    assert any(r["feasible"] for r in res["records"])  # the drive-then-reach oracle proves these easy tasks
+
     # the verdicts are cached per task: a second run reads them instead of planning again
     def no_planning(*a, **k):
         raise AssertionError("feasibility planned again instead of reading its cache")
 
     monkeypatch.setattr(peers.OMPLPeer, "solve", no_planning)
-    feas = runner.feasibility(_robot(), _tasks(cache_dir), 0.3, 0, cache_dir, runner.feasibility_key(2, 1, 0), False)
+    monkeypatch.setattr(peers.DecoupledPeer, "solve", no_planning)
+    feas = runner.feasibility(_robot(), _tasks(cache_dir), 0.3, 0, cache_dir, runner.feasibility_key(2, 1, 0), False,
+                              ("decoupled", "bitstar"))  # fmt: skip
     assert {k: v["feasible"] for k, v in feas.items()} == {r["task_id"]: r["feasibility"]["feasible"] for r in res["records"]}
+    with pytest.raises(ValueError, match="feasibility methods"):
+        runner.feasibility(_robot(), [], 0.3, 0, None, "k", False, ("rrt",))
+
+
+def test_dense_path_samples_a_reeds_shepp_cusp_exactly():
+    """A sideways shift (a parallel park) is two arcs with a change of drive direction
+    inside one motion: sampled on a plain grid, the interval across the cusp reads as a
+    turning-radius and slip violation the path does not have."""
+    _need_ompl()
+    from ompl import base as ob
+
+    from planner import costs as C
+
+    rs = ob.ReedsSheppStateSpace(0.5)
+    b = ob.RealVectorBounds(2)
+    b.setLow(-5)
+    b.setHigh(5)
+    rs.setBounds(b)
+    a, z = rs.allocState(), rs.allocState()
+    peers._set_pose(a, [0.0, 0.0, 0.0])
+    peers._set_pose(z, [0.0, 0.3, 0.0])
+
+    def to_q(s):
+        return np.array([s.getX(), s.getY(), s.getYaw()])
+
+    def worst(path):
+        dx, dy, mid, dth = C.base_deltas(path[:, 0], path[:, 1], np.unwrap(path[:, 2]))
+        moving = np.hypot(dx, dy) > 1e-3
+        return C.curvature(dx, dy, dth)[moving].max(), C.slip_terms(dx, dy, mid)[moving].max()
+
+    path = peers.dense_path(rs, [a, z], to_q)
+    fwd = [peers._forward(path[k], path[k + 1]) for k in range(len(path) - 1)]
+    flips = sum(1 for u, v in zip(fwd[:-1], fwd[1:]) if u * v < 0)
+    assert flips >= 1  # the shift needs a reversal, and it is in the samples
+    kappa, slip = worst(path)
+    assert kappa <= 2.0 + 1e-3 and slip < 1e-3
+    # the same motion on the plain grid: some interval straddles a cusp
+    n = len(path) - flips - 1
+    tmp = rs.allocState()
+    plain = []
+    for t in np.linspace(0, 1, n + 1):
+        rs.interpolate(a, z, float(t), tmp)
+        plain.append(to_q(tmp))
+    pk, ps = worst(np.array(plain))
+    assert pk > 2.0 + 0.05 or ps > 0.01  # the label's turning-radius and slip tolerances (planner.quality)
+
+
+def test_forward_only_drive_has_no_cusp():
+    """The cusp-free oracle's drive (Dubins): the same sideways shift is done forward only."""
+    _need_ompl()
+
+    class Scene:
+        bounds = (np.array([-5.0, -5.0, 0.0]), np.array([5.0, 5.0, 2.0]))
+
+    peer = peers.DecoupledPeer(_robot(), 1.0, forward_only=True)
+    ds = peer._base_space(Scene, np.zeros(9), np.zeros(9), forward_only=True)
+    a, z = ds.allocState(), ds.allocState()
+    peers._set_pose(a, [0.0, 0.0, 0.0])
+    peers._set_pose(z, [0.0, 0.3, 0.0])
+    path = peers.dense_path(ds, [a, z], lambda s: np.array([s.getX(), s.getY(), s.getYaw()]))
+    fwd = np.array([peers._forward(path[k], path[k + 1]) for k in range(len(path) - 1)])
+    assert (fwd > -1e-9).all() and np.allclose(path[-1], [0.0, 0.3, 0.0], atol=1e-6)
+    assert np.hypot(*np.diff(path[:, :2], axis=0).T).sum() > 2 * math.pi * 0.5  # a loop: Dubins cannot back up
+
+
+@pytest.mark.slow
+def test_cusp_free_oracle_backs_up_the_whole_way_when_forward_fails():
+    """A base facing a wall with its goal straight behind it: forward it would have to turn
+    around in a gap it does not have; backing up the whole way has no cusp."""
+    _need_ompl()
+    from planner.quality import Checker
+    from planner.tasks import Task
+    from planner.world.collision import CollisionWorld
+
+    robot = _robot()
+    # a corridor 1.0 m wide between walls (a forward turn-around needs the 1.0 m turning circle
+    # plus the base's width) with a wall 0.5 m ahead of the start
+    world = CollisionWorld(boxes=np.array([[[-4.0, -0.7, 0.0], [1.2, -0.5, 1.0]], [[-4.0, 0.5, 0.0], [1.2, 0.7, 1.0]],
+                                           [[0.8, -0.7, 0.0], [1.0, 0.7, 1.0]]]))  # fmt: skip
+    checker = Checker(robot, world)
+    from planner.tasks import TRAVEL_POSES
+
+    arm = np.asarray(TRAVEL_POSES[0], float)
+    q0, q1 = np.array([0.3, 0.0, 0.0, *arm]), np.array([-2.0, 0.0, 0.0, *arm])
+
+    class Scene:
+        bounds = (np.array([-3.0, -0.7, 0.0]), np.array([1.2, 0.7, 1.2]))
+
+    task = Task("wall", "box", 0, q0, np.eye(4), np.zeros((3, 3)), "table", q1)
+    fwd = peers.DecoupledPeer(robot, 2.0, 0.2, forward_only=True)
+    out = fwd.solve(Scene, world, checker, task)
+    assert out["exact"] and "forward: " in out["status"] and "reverse: " in out["status"], out["status"]
+    path = out["path"]
+    steps = [peers._forward(path[k], path[k + 1]) for k in range(len(path) - 1)]
+    assert max(steps) < 1e-9 and min(steps) < 0  # backing up the whole way
+    assert not world.in_collision(checker.rcm, path).any()
+
+
+@pytest.mark.slow
+def test_decoupled_oracle_drives_then_reaches(cache_dir):
+    """The oracle's path: the arm and the base never move at once (reach, drive, reach), the
+    path ends on the goal configuration, and every sample is free in python-fcl."""
+    _need_ompl()
+    from datagen.scenes import generate
+    from planner.quality import Checker
+
+    robot = _robot()
+    if not list(cache_dir.glob("tasks_*.pkl")):
+        runner.run_benchmark(n_tasks=2, n_scenes=1, seed=0, planners="b", cache_dir=cache_dir, progress=False)
+    scene = generate(0)
+    world = scene.collision_world()
+    checker = Checker(robot, world)
+    solved = 0
+    for task in _tasks(cache_dir):
+        out = peers.DecoupledPeer(robot, 3.0, 0.2).solve(scene, world, checker, task)
+        if not out["exact"]:
+            continue
+        solved += 1
+        path, q0, q1 = out["path"], task.start_q, task.goal_q
+        assert np.array_equal(path[0], q0)
+        assert np.allclose(path[-1][[0, 1, *range(3, 9)]], q1[[0, 1, *range(3, 9)]], atol=1e-6)
+        d = np.abs(np.diff(path, axis=0))
+        base_moves, arm_moves = d[:, :3].max(1) > 1e-12, d[:, 3:].max(1) > 1e-12
+        assert base_moves.any() and not (base_moves & arm_moves).any()
+        held = path[np.concatenate([[False], base_moves])][:, 3:]  # the arm pose carried while driving
+        assert out["carried_arm"] in ("start", "goal", "travel pose") and np.ptp(held, axis=0).max() < 1e-12
+        assert not world.in_collision(checker.rcm, path).any()
+        step = np.hypot(*np.diff(path[:, :2], axis=0).T)
+        assert step.max() <= 2 * peers.DENSE_STEP_M
+    assert solved >= 1
 
 
 def _robot():
