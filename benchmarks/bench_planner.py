@@ -138,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("peer_tasks", "feasibility_tasks"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.feasibility_cuspfree and args.feasibility_time <= 0:
+        ap.error("--feasibility-cuspfree needs a --feasibility-time budget (> 0)")
     if args.feasibility_time < 0 or args.ompl_time <= 0 or args.ompl_simplify < 0:
         ap.error("--feasibility-time, --ompl-time and --ompl-simplify must be positive (--feasibility-time 0: off)")
     bit_times = _floats(args.bit_times, 2, "--bit-times", ap)

@@ -166,16 +166,23 @@ class OMPLPeer:
         space.setBounds(b)
         return space
 
-    def _space(self, scene, q0: np.ndarray, q1: np.ndarray):
+    def _arm_space(self):
+        """R^6 within the arm's joint limits."""
         from ompl import base as ob
 
-        rs = self._base_space(scene, q0, q1)
         arm = ob.RealVectorStateSpace(6)
         ab = ob.RealVectorBounds(6)
         for i in range(6):
             ab.setLow(i, float(self.robot.arm_lower[i]))
             ab.setHigh(i, float(self.robot.arm_upper[i]))
         arm.setBounds(ab)
+        return arm
+
+    def _space(self, scene, q0: np.ndarray, q1: np.ndarray):
+        from ompl import base as ob
+
+        rs = self._base_space(scene, q0, q1)
+        arm = self._arm_space()
         space = ob.CompoundStateSpace()
         space.addSubspace(rs, 1.0)
         space.addSubspace(arm, ARM_WEIGHT_M_PER_RAD)
@@ -346,14 +353,7 @@ class DecoupledPeer(OMPLPeer):
 
     def _reach(self, pose: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> dict:
         """The arm from ``a0`` to ``a1`` with the base standing at ``pose``."""
-        from ompl import base as ob
-
-        arm = ob.RealVectorStateSpace(6)
-        ab = ob.RealVectorBounds(6)
-        for i in range(6):
-            ab.setLow(i, float(self.robot.arm_lower[i]))
-            ab.setHigh(i, float(self.robot.arm_upper[i]))
-        arm.setBounds(ab)
+        arm = self._arm_space()
 
         def to_q(s) -> np.ndarray:
             return np.array([*pose, *(s[i] for i in range(6))])

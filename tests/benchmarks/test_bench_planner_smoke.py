@@ -309,6 +309,17 @@ def test_planner_options_parse_as_toml_and_reject_unknown_keys_in_one_line(capsy
         assert "error: --planner-option:" in err, err
 
 
+def test_feasibility_options_are_checked_in_one_line(capsys):
+    import bench_planner
+
+    for argv, msg in ((["--feasibility-methods", "rrt"], "--feasibility-methods"), (["--feasibility-methods", "decoupled,decoupled"], "--feasibility-methods"),
+                      (["--feasibility-cuspfree"], "--feasibility-cuspfree needs")):  # fmt: skip
+        with pytest.raises(SystemExit) as e:
+            bench_planner.main([*argv, "--no-progress"])
+        assert e.value.code == 2
+        assert msg in capsys.readouterr().err.strip().splitlines()[-1]
+
+
 def test_frontend_breakdown_groups_the_expert_by_what_hybrid_astar_returned():
     def rec(reason, cusps, hq, t, defects=()):
         return {"a": {"astar_reason": reason, "astar_cusps": cusps, "high_quality": hq, "time_s": t, "defects": list(defects)}}
