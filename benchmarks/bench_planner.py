@@ -119,6 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--feasibility-cuspfree", action="store_true",
                     help="also run the drive-then-reach oracle with a forward-only (Dubins) drive on every judged task: "
                     "high quality over the tasks where a path without a cusp exists")
+    ap.add_argument("--feasibility-workers", type=int, default=1,
+                    help="processes for the feasibility oracles (scenes in parallel; about 5 s per task and oracle on one core), "
+                    "on all the cores this process may use, --cpu notwithstanding")
     ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU (default: the last CPU of the affinity set; -1: don't pin)")
     ap.add_argument("--sample-workers", type=int, default=1, help="processes for task sampling only (planning is always one process)")
     ap.add_argument("--rerender", type=Path, default=None, metavar="JSON", help="recompute the summary and Markdown from a results JSON's records")
@@ -138,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("peer_tasks", "feasibility_tasks"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.feasibility_workers < 1:
+        ap.error("--feasibility-workers must be >= 1")
     if args.feasibility_cuspfree and args.feasibility_time <= 0:
         ap.error("--feasibility-cuspfree needs a --feasibility-time budget (> 0)")
     if args.feasibility_time < 0 or args.ompl_time <= 0 or args.ompl_simplify < 0:
@@ -160,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     res = run_benchmark(args.tasks, args.scenes, args.seed, planners, None if args.no_cache else args.cache_dir,
                         args.ompl_time, args.ompl_simplify, bit_times, args.peer_tasks, args.feasibility_time,
                         args.feasibility_tasks, not args.no_progress, args.sample_workers, pinned, planner_options, methods,
-                        args.feasibility_cuspfree)  # fmt: skip
+                        args.feasibility_cuspfree, args.feasibility_workers)  # fmt: skip
     command = "PYTHONPATH=. python benchmarks/bench_planner.py " + " ".join(sys.argv[1:] if argv is None else argv)
     mach = machine()
     res["meta"].update(command=command, machine=mach, git_head=_git_head(), load_end=load_average())

@@ -158,12 +158,39 @@ FEASIBILITY_METHODS = {
     "decoupled": lambda robot, t, seed: DecoupledPeer(robot, t, seed=seed),
     "bitstar": lambda robot, t, seed: OMPLPeer(robot, "bitstar", t, seed=seed),
 }
+#: every oracle by name: the selectable ones and the cusp-free drive-then-reach
+ORACLES = {**FEASIBILITY_METHODS, "cusp-free": lambda robot, t, seed: DecoupledPeer(robot, t, seed=seed, forward_only=True)}
+
+_WORKER: dict = {}  # per oracle-pool process: the robot and the oracles it has built
 
 
-def _verdicts(peer, name: str, robot, tasks: list, cache: Path | None, progress: bool) -> dict:
-    """``{task_id: record}`` of one oracle on ``tasks``: the peer record plus ``feasible`` (its
-    dense path meets Appendix B), read from the JSONL ``cache`` where known, else planned and
-    appended to it at once (a stopped run resumes where it was)."""
+def _judge_group(peer, robot, tasks: list):
+    """Yield each task's oracle record (the peer record plus ``feasible``), scene by scene."""
+    for scene, world, checker, group in scenes_of(robot, tasks):
+        for task in group:
+            r = run_peer(peer, robot, scene, world, checker, task)
+            yield {"task_id": task.task_id, "feasible": bool(r["dense_success"]), **r}
+
+
+def _oracle_worker(job: tuple) -> list[dict]:
+    """One scene's tasks in a pool process: ``job = ((oracle name, budget s, seed), tasks)``."""
+    spec, tasks = job
+    if "robot" not in _WORKER:
+        from planner.robot import load_robot
+
+        _WORKER["robot"] = load_robot()
+    robot = _WORKER["robot"]
+    if spec not in _WORKER:
+        _WORKER[spec] = ORACLES[spec[0]](robot, spec[1], spec[2])
+    return list(_judge_group(_WORKER[spec], robot, tasks))
+
+
+def _verdicts(name: str, time_s: float, seed: int, robot, tasks: list, cache: Path | None, progress: bool, workers: int = 1) -> dict:
+    """``{task_id: record}`` of the oracle ``name`` (``ORACLES``) on ``tasks``: the peer record
+    plus ``feasible`` (its dense path meets Appendix B), read from the JSONL ``cache`` where
+    known, else planned and appended to it at once (a stopped run resumes where it was).
+    ``workers`` > 1: scenes are judged in that many spawned processes (an oracle takes
+    about 5 s per task, so 150 tasks take half an hour on one core)."""
     import json
 
     done: dict = {}
@@ -173,25 +200,40 @@ def _verdicts(peer, name: str, robot, tasks: list, cache: Path | None, progress:
                 r = json.loads(line)
                 done[r["task_id"]] = r
     todo = [t for t in tasks if t.task_id not in done]
-    bar = progress_bar(len(todo), f"feasibility ({name})", progress)
+    groups: dict[str, list] = {}
+    for t in todo:
+        groups.setdefault(t.scene_id, []).append(t)
+    bar = progress_bar(len(todo), f"feasibility ({name}{f', {workers} workers' if workers > 1 else ''})", progress)
+
+    def keep(r: dict) -> None:
+        done[r["task_id"]] = r
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            with open(cache, "a") as f:
+                f.write(json.dumps(_jsonable(r)) + "\n")
+        bar.update(1)
+
     try:
-        for scene, world, checker, group in scenes_of(robot, todo):
-            for task in group:
-                r = run_peer(peer, robot, scene, world, checker, task)
-                r = {"task_id": task.task_id, "feasible": bool(r["dense_success"]), **r}
-                done[task.task_id] = r
-                if cache is not None:
-                    cache.parent.mkdir(parents=True, exist_ok=True)
-                    with open(cache, "a") as f:
-                        f.write(json.dumps(_jsonable(r)) + "\n")
-                bar.update(1)
+        if workers > 1 and len(groups) > 1:
+            from concurrent.futures import as_completed
+
+            from datagen.generate.executors import spawn_pool
+
+            with spawn_pool(min(workers, len(groups))) as pool:
+                futs = [pool.submit(_oracle_worker, ((name, float(time_s), int(seed)), g)) for g in groups.values()]
+                for fut in as_completed(futs):
+                    for r in fut.result():
+                        keep(r)
+        else:
+            for r in _judge_group(ORACLES[name](robot, time_s, seed), robot, todo):
+                keep(r)
     finally:
         bar.close()
     return {t.task_id: done[t.task_id] for t in tasks if t.task_id in done}
 
 
 def feasibility(robot, tasks: list, time_s: float, seed: int, cache_dir: Path | None, key: str, progress: bool = True,
-                methods: tuple[str, ...] = ("decoupled",), cuspfree: bool = False) -> dict:  # fmt: skip
+                methods: tuple[str, ...] = ("decoupled",), cuspfree: bool = False, workers: int = 1) -> dict:  # fmt: skip
     """Independent feasibility: each oracle of ``methods`` (``FEASIBILITY_METHODS``) with a
     budget of ``time_s`` per task (per stage for ``decoupled``); ``{task_id: record}`` with
     ``feasible`` (some oracle's path meets Appendix B), ``proven_by`` and each oracle's record
@@ -204,7 +246,8 @@ def feasibility(robot, tasks: list, time_s: float, seed: int, cache_dir: Path | 
     A path is judged as a path (``dense_success``: Appendix B on the dense configurations the
     oracle returned), not as the dataset's 50-waypoint chunk: the question is whether the
     task can be done, and the chunk's resampling is the expert's format. Verdicts are cached
-    under ``cache_dir`` per oracle (``key`` names the task set)."""
+    under ``cache_dir`` per oracle (``key`` names the task set); ``workers``: processes per
+    oracle (``_verdicts``)."""
     unknown = [m for m in methods if m not in FEASIBILITY_METHODS]
     if unknown:
         raise ValueError(f"feasibility methods must be among {sorted(FEASIBILITY_METHODS)}, got {unknown}")
@@ -215,14 +258,13 @@ def feasibility(robot, tasks: list, time_s: float, seed: int, cache_dir: Path | 
     out: dict = {t.task_id: {"task_id": t.task_id, "feasible": False} for t in tasks}
     for m in methods:
         todo = [t for t in tasks if not out[t.task_id]["feasible"]]
-        for tid, r in _verdicts(FEASIBILITY_METHODS[m](robot, time_s, seed), m, robot, todo, cache(m), progress).items():
+        for tid, r in _verdicts(m, time_s, seed, robot, todo, cache(m), progress, workers).items():
             out[tid][m] = r
             out[tid]["feasible"] |= bool(r["feasible"])
     for r in out.values():
         r["proven_by"] = [m for m in methods if m in r and r[m]["feasible"]]
     if cuspfree:
-        peer = DecoupledPeer(robot, time_s, seed=seed, forward_only=True)
-        for tid, r in _verdicts(peer, "cusp-free", robot, tasks, cache("dubins"), progress).items():
+        for tid, r in _verdicts("cusp-free", time_s, seed, robot, tasks, cache("dubins"), progress, workers).items():
             out[tid]["cuspfree"] = r
             out[tid]["cuspfree_feasible"] = bool(r["feasible"])
             out[tid]["feasible"] |= bool(r["feasible"])
@@ -246,7 +288,7 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
                   peer_tasks: int | None = None, feasibility_time_s: float = 0.0, feasibility_tasks: int | None = None,
                   progress: bool = True, sample_workers: int = 1, pin_cpu: int | None = None,
                   planner_options: dict | None = None, feasibility_methods: tuple[str, ...] = ("decoupled",),
-                  cuspfree: bool = False) -> dict:  # fmt: skip
+                  cuspfree: bool = False, feasibility_workers: int = 1) -> dict:  # fmt: skip
     """The benchmark's core: sample / load tasks, solve them with ``planners`` (a subset of
     "abcde"), label everything; with ``feasibility_time_s > 0`` decide feasibility with the oracles
     ``feasibility_methods`` on ``feasibility_tasks`` of them (all by default). ``peer_tasks``: the OMPL peers run on
@@ -290,6 +332,7 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
         from planner.config import PlannerConfig
 
         ctx.planner = ExpertPlanner(robot, PlannerConfig.from_dict({**planner.cfg.to_dict(), **planner_options}))
+    cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     if pin_cpu is not None and hasattr(os, "sched_setaffinity"):  # planning on one core (after any sampling pool)
         os.sched_setaffinity(0, {pin_cpu})
     meta["pinned_cpu"] = pin_cpu
@@ -307,15 +350,18 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
     bar.close()
     if feasibility_time_s > 0 and meta.get("ompl"):
         sub = feasibility_subset(tasks, feasibility_tasks or len(tasks))
+        if feasibility_workers > 1 and cpus is not None:  # the oracle pool's processes inherit the cores it may use
+            os.sched_setaffinity(0, cpus)
         t0 = time.perf_counter()
         feas = feasibility(robot, sub, feasibility_time_s, seed, cache_dir, feasibility_key(n_tasks, n_scenes, seed), progress,
-                           feasibility_methods, cuspfree)  # fmt: skip
+                           feasibility_methods, cuspfree, feasibility_workers)  # fmt: skip
         meta["feasibility"] = {"time_s": feasibility_time_s, "tasks": len(sub), "wall_s": time.perf_counter() - t0,
+                               "workers": feasibility_workers,
                                "methods": list(feasibility_methods),
                                "peers": {m: FEASIBILITY_METHODS[m](robot, feasibility_time_s, seed).description for m in feasibility_methods},
                                "proven_by": {m: sum(m in f["proven_by"] for f in feas.values()) for m in feasibility_methods}}  # fmt: skip
         if cuspfree:
-            meta["feasibility"]["cuspfree_peer"] = DecoupledPeer(robot, feasibility_time_s, forward_only=True).description
+            meta["feasibility"]["cuspfree_peer"] = ORACLES["cusp-free"](robot, feasibility_time_s, seed).description
         for r in records:  # feasible: an oracle or an OMPL peer of this run found a path that meets Appendix B (never the expert)
             if r["task_id"] in feas:
                 r["feasible"] = bool(feas[r["task_id"]]["feasible"]) or any(r[p]["dense_success"] for p in PEERS if p in r)

@@ -132,6 +132,27 @@ def test_ompl_peers_and_feasibility(cache_dir, monkeypatch):
         runner.feasibility(_robot(), [], 0.3, 0, None, "k", False, ("rrt",))
 
 
+@pytest.mark.slow
+def test_feasibility_judges_scenes_in_worker_processes(tmp_path, monkeypatch):
+    _need_ompl()
+    import pickle
+
+    import datagen.generate.executors as ex
+
+    runner.run_benchmark(n_tasks=2, n_scenes=2, seed=0, planners="b", cache_dir=tmp_path, progress=False)
+    with open(next(tmp_path.glob("tasks_*.pkl")), "rb") as f:
+        tasks = pickle.load(f)["tasks"]
+    assert len({t.scene_id for t in tasks}) == 2
+    pools, real = [], ex.spawn_pool
+    monkeypatch.setattr(ex, "spawn_pool", lambda n: pools.append(n) or real(n))
+    feas = runner.feasibility(_robot(), tasks, 0.3, 0, tmp_path, "k", False, ("decoupled",), workers=2)
+    assert pools == [2] and set(feas) == {t.task_id for t in tasks}
+    for f in feas.values():
+        r = f["decoupled"]
+        assert r["feasible"] == r["dense_success"] and r["state_checks"] > 0 and f["feasible"] == r["feasible"]
+    assert len((tmp_path / "feasibility_k_decoupled0.3s.jsonl").read_text().splitlines()) == 2  # every verdict cached by the driver
+
+
 def test_dense_path_samples_a_reeds_shepp_cusp_exactly():
     """A sideways shift (a parallel park) is two arcs with a change of drive direction
     inside one motion: sampled on a plain grid, the interval across the cusp reads as a
@@ -313,7 +334,7 @@ def test_feasibility_options_are_checked_in_one_line(capsys):
     import bench_planner
 
     for argv, msg in ((["--feasibility-methods", "rrt"], "--feasibility-methods"), (["--feasibility-methods", "decoupled,decoupled"], "--feasibility-methods"),
-                      (["--feasibility-cuspfree"], "--feasibility-cuspfree needs")):  # fmt: skip
+                      (["--feasibility-cuspfree"], "--feasibility-cuspfree needs"), (["--feasibility-workers", "0"], "--feasibility-workers")):  # fmt: skip
         with pytest.raises(SystemExit) as e:
             bench_planner.main([*argv, "--no-progress"])
         assert e.value.code == 2
