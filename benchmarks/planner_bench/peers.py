@@ -166,6 +166,12 @@ class OMPLPeer:
         space.setBounds(b)
         return space
 
+    def _bound(self, base_arc_m: float, arm_delta=(0.0,) * 6) -> np.ndarray:
+        """What a motion can change per coordinate (``max_displacement``'s input): the base's
+        arc length, the heading that turns at most kappa_max per metre of it, the arm's joint
+        changes."""
+        return np.array([base_arc_m, 0.0, base_arc_m / self.radius_m, *arm_delta], float)
+
     def _arm_space(self):
         """R^6 within the arm's joint limits."""
         from ompl import base as ob
@@ -285,11 +291,7 @@ class OMPLPeer:
                 s[1][i] = float(q[3 + i])
 
         def bound(s1, s2) -> np.ndarray:
-            b = np.zeros(9)
-            L = rs.distance(s1[0], s2[0])  # the base's Reeds-Shepp arc length
-            b[0], b[2] = L, L / self.radius_m  # heading turns at most kappa_max per metre
-            b[3:] = [s2[1][i] - s1[1][i] for i in range(6)]
-            return b
+            return self._bound(rs.distance(s1[0], s2[0]), [s2[1][i] - s1[1][i] for i in range(6)])
 
         name, simplify = KINDS[self.kind]
         c0 = time.process_time()
@@ -363,7 +365,7 @@ class DecoupledPeer(OMPLPeer):
                 s[i] = float(q[3 + i])
 
         def bound(s1, s2) -> np.ndarray:
-            return np.array([0, 0, 0, *(s2[i] - s1[i] for i in range(6))], float)
+            return self._bound(0.0, [s2[i] - s1[i] for i in range(6)])
 
         return self._plan(arm, to_q, set_q, bound, np.array([*pose, *a0]), np.array([*pose, *a1]), "RRTConnect", True,
                           self.time_limit_s, direct_first=True)  # fmt: skip
@@ -382,10 +384,7 @@ class DecoupledPeer(OMPLPeer):
             _set_pose(s, [q[0], q[1], q[2] - flip])
 
         def bound(s1, s2) -> np.ndarray:
-            b = np.zeros(9)
-            L = rs.distance(s1, s2)
-            b[0], b[2] = L, L / self.radius_m
-            return b
+            return self._bound(rs.distance(s1, s2))
 
         return self._plan(rs, to_q, set_q, bound, np.array([*q0[:3], *arm]), np.array([*q1[:3], *arm]), "RRTConnect", True,
                           self.time_limit_s, direct_first=True)  # fmt: skip
@@ -408,9 +407,10 @@ class DecoupledPeer(OMPLPeer):
         c0 = time.process_time()
         out = {"exact": False, "path": None, "carried_arm": None}
         stages: list[tuple[str, dict]] = []
-        carry = self._carried_arm(q0, q1) if self._valid(q0[None]) and self._valid(q1[None]) else None
+        ends_valid = self._valid(np.stack([q0, q1]))
+        carry = self._carried_arm(q0, q1) if ends_valid else None
         if carry is None:
-            out["status"] = "no arm pose valid at both base poses" if self._valid(q0[None]) and self._valid(q1[None]) else "start or goal invalid"
+            out["status"] = "no arm pose valid at both base poses" if ends_valid else "start or goal invalid"
         else:
             out["carried_arm"] = "start" if np.array_equal(carry, q0[3:]) else "goal" if np.array_equal(carry, q1[3:]) else "travel pose"
             parts = [q0[None]]
@@ -423,9 +423,8 @@ class DecoupledPeer(OMPLPeer):
                 stages.append((name, r))
                 if not r["exact"]:
                     break
-                piece = self._on_start_branch(r["path"], parts[-1][-1]) if name == "drive" else r["path"].copy()
-                if name == "reach":
-                    piece[:, 2] = parts[-1][-1, 2]  # the base stands on the heading branch it has
+                # a reach stands where the previous stage ended (its heading branch included)
+                piece = self._on_start_branch(r["path"], parts[-1][-1]) if name == "drive" else r["path"]
                 parts.append(piece[1:])
             else:
                 out["path"], out["exact"] = np.vstack(parts), True
