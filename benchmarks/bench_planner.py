@@ -101,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tasks", type=int, default=100, help="number of tasks (spread evenly over the scenes)")
     ap.add_argument("--scenes", type=int, default=5, help="procedural scenes generate(0..M-1)")
     ap.add_argument("--seed", type=int, default=0, help="task-sampling seed")
-    ap.add_argument("--planners", default="a,b,c", help="comma-separated subset of a (expert), b (front end), c (OMPL RRT-Connect), "
-                    "d, e (OMPL BIT* at the two --bit-times)")  # fmt: skip
+    ap.add_argument("--planners", default="a,b,c", help="comma-separated subset of a (expert), r (expert + repair "
+                    "ladder: re-plans a plan the chunk's label rejects), b (front end), c (OMPL RRT-Connect), d, e (OMPL BIT* at the two --bit-times)")  # fmt: skip
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "planner", help="writes <out>.md and <out>.json (a .md/.json suffix is dropped)")
     ap.add_argument("--cache-dir", type=Path, default=REPO / ".cache" / "bench_planner", help="task-set and feasibility cache")
     ap.add_argument("--no-cache", action="store_true", help="always resample the task set and rerun feasibility")
@@ -134,8 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # noqa: BLE001 - a bad KEY=VALUE is the user's, one line
         ap.error(f"--planner-option: {e}")
     planners = "".join(p.strip() for p in args.planners.split(",") if p.strip())
-    if set(planners) - set("abcde") or not planners:
-        ap.error(f"--planners: use a comma-separated subset of a,b,c,d,e (got {args.planners!r})")
+    if set(planners) - set("arbcde") or not planners:
+        ap.error(f"--planners: use a comma-separated subset of a,r,b,c,d,e (got {args.planners!r})")
     if args.tasks < 1 or args.scenes < 1:
         ap.error("--tasks and --scenes must be >= 1")
     for name in ("peer_tasks", "feasibility_tasks"):

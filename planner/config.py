@@ -167,6 +167,33 @@ class RelaxedMode(StrictConfig):
                                    f"{self.joint_slack_rad}, {self.joint_penalty}")  # fmt: skip
 
 
+#: the repair ladder's steps, in order (planner.expert.REPAIR_STEPS says what each changes)
+REPAIR_STEPS = ("weights_up", "new_goal", "weights_down", "new_goal", "early_arm")
+
+
+@dataclass
+class RepairConfig(StrictConfig):
+    """Re-plans after a converged plan that the caller's check rejects (``ExpertPlanner.plan``'s
+    ``accept``). The back end's plans sit in local minima that small changes of the problem
+    move: on the 33 plans of 150 paper-scene tasks that were not high quality, a re-solve
+    with the obstacle and smoothness weights x3 or /3, another whole-body IK goal, or the arm
+    moving from the drive's start each fixed some, none most (BENCHMARKS.md, issue 18, ninth
+    session). Off by default: a rejected candidate costs the generator less to replace by a
+    new task than to repair (``datagen`` keeps the first qualifying candidates either way)."""
+
+    SECTION = "planner.repair"
+    ERROR = PlannerUserError
+
+    attempts: int = 0  # ladder steps tried after a rejected plan (0: off; at most len(REPAIR_STEPS))
+    time_budget_s: float = 3.0  # no new step starts once the task's planning took this long
+    weight_factor: float = 3.0  # weights_up / weights_down scale obstacle + smoothness by this
+
+    def check(self) -> None:
+        self.in_range("attempts", lo=0, hi=len(REPAIR_STEPS))
+        self.in_range("time_budget_s", lo=0.0, lo_open=True)
+        self.in_range("weight_factor", lo=1.0, lo_open=True)
+
+
 @dataclass
 class PlannerConfig(StrictConfig):
     SECTION = "planner"
@@ -219,6 +246,7 @@ class PlannerConfig(StrictConfig):
     weights: Weights = field(default_factory=Weights)
     converged: SolverOptions = field(default_factory=SolverOptions)
     relaxed: RelaxedMode = field(default_factory=RelaxedMode)
+    repair: RepairConfig = field(default_factory=RepairConfig)
     # lattice expansions before the grid-path fallback. 1500 -> 300: on 175 tasks of ten
     # training scenes the same high-quality count (108 vs 111) for 12 % less planning time;
     # searches past 300 expansions were mostly turn-arounds ending in a cusp, which the

@@ -4,7 +4,8 @@
 any scene (``set_scene`` keeps the scene's floor field and exact world; the ESDF is an
 argument of every solve, ``planner.backend.problem.GridSolver``). Every solve is wrapped so a
 failure inside IPOPT or the front end becomes a recorded status, never an exception that
-kills the caller.
+kills the caller. ``plan(..., accept=...)`` re-plans a converged plan its caller rejects along
+a short repair ladder (``config.RepairConfig``; off by default).
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ import time
 import traceback
 from dataclasses import asdict, dataclass, field
 from functools import partial
+from typing import Callable
 
 import numpy as np
 
 from planner import budget
 from planner.backend.nlp import Softening, SolveResult, TrajectoryNLP
-from planner.config import RELAXATIONS, PlannerConfig, RelaxedMode
+from planner.config import RELAXATIONS, REPAIR_STEPS, PlannerConfig, RelaxedMode
 from planner.frontend.hybrid_astar import APPROACH_CLEARANCE_M, FloorField, Footprint, approach_segment, hybrid_astar
 from planner.frontend.ik import WholeBodyIK
 from planner.frontend.reach import ReachMap
@@ -48,6 +50,7 @@ class Plan:
     constraint_violation: float
     guess: np.ndarray | None = None  # [K, 9] front-end initial guess
     info: dict = field(default_factory=dict)
+    check_time_s: float = 0.0  # the caller's ``accept`` checks (plan(..., accept=...)), summed
 
     def dense(self, per_segment: int = 10) -> np.ndarray:
         return dense_trajectory(self.q, per_segment)
@@ -224,10 +227,13 @@ class ExpertPlanner:
         return True, "ok"
 
     # ------------------------------------------------------------------ planning
-    def front_end(self, scene, task: Task, rng: np.random.Generator) -> tuple[np.ndarray | None, float, str, dict]:
-        """Initial guess ``[K, 9]`` and duration, or (None, 0, reason, info)."""
+    def front_end(self, scene, task: Task, rng: np.random.Generator, goal_q: np.ndarray | None = None,
+                  arm_blend_start: float = 0.5) -> tuple[np.ndarray | None, float, str, dict]:  # fmt: skip
+        """Initial guess ``[K, 9]`` and duration, or (None, 0, reason, info). ``goal_q``: the
+        goal configuration (default the task's, else a fresh IK); ``arm_blend_start``: the
+        fraction of the drive over which the guess holds the travel arm before blending."""
         self.set_scene(scene)
-        q_goal = task.goal_q
+        q_goal = task.goal_q if goal_q is None else goal_q
         if q_goal is None:
             ik = self.ik.solve(scene.esdf, self._free_pose, task.target_goal_points, task.target_T, rng, start_xy=task.start_q[:2], exact=self._exact_free)
             if ik.q is None:
@@ -258,7 +264,7 @@ class ExpertPlanner:
         base[0] = task.start_q[:3]
         # arm: hold the travel pose for the first half of the drive, then blend to the goal
         t = np.linspace(0, 1, Kn)
-        blend = np.clip((t - 0.5) / 0.5, 0, 1)
+        blend = np.clip((t - arm_blend_start) / (1.0 - arm_blend_start), 0, 1)
         arm = task.start_q[3:] + blend[:, None] * (q_goal[3:] - task.start_q[3:])
         guess = np.column_stack([base, arm])
         guess[0] = task.start_q
@@ -273,17 +279,74 @@ class ExpertPlanner:
         info.update(path_length_m=L, duration_s=dur)
         return guess, dur, "ok", info
 
-    def plan(self, scene, task: Task, mode: str = "converged", rng: np.random.Generator | None = None) -> Plan:
-        """Plan one task; failures become a Plan with ``success=False`` and a status."""
+    def plan(self, scene, task: Task, mode: str = "converged", rng: np.random.Generator | None = None,
+             accept: Callable[[Plan], list[str]] | None = None) -> Plan:  # fmt: skip
+        """Plan one task; failures become a Plan with ``success=False`` and a status.
+
+        ``accept(plan) -> defects`` (empty: accepted), when given, checks a converged plan the
+        way the caller will label it; a rejected one is re-planned along the repair ladder
+        (``cfg.repair``, ``REPAIR_STEPS``) until a step's plan is accepted. Then that plan is
+        returned, else the first one; the times are summed over every attempt, the checks'
+        in ``check_time_s``, and ``info["repair"]`` records the steps and their defects."""
         rng = rng if rng is not None else np.random.default_rng(task.seed)
         t0 = time.perf_counter()
+        front = self._front(scene, task, rng)
+        first = self._solve(scene, task, mode, rng, front)
+        rep = self.cfg.repair
+        if accept is None or mode != "converged" or rep.attempts == 0 or first.status.startswith("error"):
+            return first
+        t_check = time.perf_counter()
+        defects = list(accept(first)) if first.success else ["not_converged"]
+        check_s = time.perf_counter() - t_check
+        if not defects:
+            first.check_time_s = check_s
+            return first
+        log = [{"step": "plan", "defects": defects}]
+        tried, chosen = [first], None
+        for step in REPAIR_STEPS[: rep.attempts]:
+            if time.perf_counter() - t0 >= rep.time_budget_s:
+                log.append({"step": step, "skipped": "time_budget"})
+                break
+            budget.check("repair")  # between steps, never inside a solve
+            try:
+                cand = self._repair_step(scene, task, rng, step, front)
+            except Exception as e:  # noqa: BLE001 - a failed repair step is that step's result (a DeadlineExceeded passes)
+                log.append({"step": step, "status": f"error:{type(e).__name__}"})
+                continue
+            tried.append(cand)
+            if cand.guess is None:
+                log.append({"step": step, "status": cand.status})
+                continue
+            t_check = time.perf_counter()
+            defects = list(accept(cand)) if cand.success else ["not_converged"]
+            check_s += time.perf_counter() - t_check
+            log.append({"step": step, "defects": defects})
+            if not defects:
+                chosen = cand
+                break
+        out = chosen if chosen is not None else first
+        out.frontend_time_s = sum(p.frontend_time_s for p in tried)
+        out.solve_time_s = sum(p.solve_time_s for p in tried)
+        out.check_time_s = check_s
+        out.info = {**out.info, "repair": log, "repaired": chosen is not None}
+        return out
+
+    def _front(self, scene, task: Task, rng, **kw) -> tuple:
+        """``front_end``'s result with its time, failures as (None, 0, status, info)."""
+        t0 = time.perf_counter()
         try:
-            guess, dur, reason, info = self.front_end(scene, task, rng)
+            guess, dur, reason, info = self.front_end(scene, task, rng, **kw)
         except Exception as e:  # noqa: BLE001 - a planner bug must not kill a dataset run
-            return self._failed(task, mode, f"error:{type(e).__name__}", t0, {"traceback": traceback.format_exc(limit=5)})
-        t_front = time.perf_counter() - t0
+            guess, dur, reason, info = None, 0.0, f"error:{type(e).__name__}", {"traceback": traceback.format_exc(limit=5)}
+        return guess, dur, reason, info, time.perf_counter() - t0
+
+    def _solve(self, scene, task: Task, mode: str, rng, front: tuple, weight_scale: float = 1.0) -> Plan:
+        """The back end from a front-end result (``_front``)."""
+        guess, dur, reason, info, t_front = front
+        info = dict(info)
         if guess is None:
-            return self._failed(task, mode, f"frontend_failed:{reason}", t0, info)
+            status = reason if reason.startswith("error") else f"frontend_failed:{reason}"
+            return self._failed(task, mode, status, t_front, info)
         budget.check("front_end")  # before the back end, never inside it
         try:
             if mode == "relaxed":
@@ -292,12 +355,32 @@ class ExpertPlanner:
                 sol = self.nlp.solve(scene.esdf, task.start_q, task.target_goal_points, guess, dur, mode="relaxed", max_iter=it,
                                      weight_scale=scale, soft=soft)  # fmt: skip
             else:
-                sol = self.nlp.solve(scene.esdf, task.start_q, task.target_goal_points, guess, dur)
+                sol = self.nlp.solve(scene.esdf, task.start_q, task.target_goal_points, guess, dur, weight_scale=weight_scale)
         except Exception as e:  # noqa: BLE001
-            return self._failed(task, mode, f"error:{type(e).__name__}", t0, {**info, "traceback": traceback.format_exc(limit=5)})
+            return self._failed(task, mode, f"error:{type(e).__name__}", t_front, {**info, "traceback": traceback.format_exc(limit=5)})
         return Plan(sol.q, dur, mode, sol.status, sol.success and mode == "converged", sol.iterations, sol.solve_time_s,
                     t_front, sol.cost, sol.constraint_violation, guess, info)  # fmt: skip
 
-    def _failed(self, task: Task, mode: str, status: str, t0: float, info: dict) -> Plan:
+    def _repair_step(self, scene, task: Task, rng, step: str, front: tuple) -> Plan:
+        """One converged re-plan of the repair ladder (``REPAIR_STEPS``)."""
+        f = self.cfg.repair.weight_factor
+        if step == "weights_up":
+            return self._solve(scene, task, "converged", rng, (*front[:4], 0.0), weight_scale=f)
+        if step == "weights_down":
+            return self._solve(scene, task, "converged", rng, (*front[:4], 0.0), weight_scale=1.0 / f)
+        if step == "early_arm":
+            return self._solve(scene, task, "converged", rng, self._front(scene, task, rng, arm_blend_start=0.0))
+        if step == "new_goal":
+            t0 = time.perf_counter()
+            ik = self.ik.solve(scene.esdf, self._free_pose, task.target_goal_points, task.target_T, rng, start_xy=task.start_q[:2],
+                               exact=self._exact_free)  # fmt: skip
+            if ik.q is None or not self._goal_base_reachable(ik.q[:3]):
+                return self._failed(task, "converged", f"frontend_failed:ik_{ik.reason if ik.q is None else 'goal_base_blocked'}",
+                                    time.perf_counter() - t0, {})  # fmt: skip
+            guess, dur, reason, info, t_front = self._front(scene, task, rng, goal_q=ik.q)
+            return self._solve(scene, task, "converged", rng, (guess, dur, reason, info, time.perf_counter() - t0))
+        raise ValueError(f"unknown repair step {step!r}")
+
+    def _failed(self, task: Task, mode: str, status: str, t_front: float, info: dict) -> Plan:
         q = np.repeat(task.start_q[None], self.cfg.knots, axis=0)
-        return Plan(q, 0.0, mode, status, False, 0, 0.0, time.perf_counter() - t0, math.inf, math.inf, None, info)
+        return Plan(q, 0.0, mode, status, False, 0, 0.0, t_front, math.inf, math.inf, None, info)

@@ -53,13 +53,17 @@ def summarize(records: list[dict], planners: str) -> dict:
         s["cuspfree_judged"], s["cuspfree_tasks"] = len(cf), len(cff)
         s["high_quality_rate_cuspfree"] = _rate(cff, "high_quality")
         s["high_quality_without_cuspfree_path"] = int(sum(x["high_quality"] for r, x in cf if not r["cuspfree_feasible"]))
-        if p == "a":
+        if p in ("a", "r"):
             s["converged_rate"] = _rate(rs, "converged")
             s["frontend_median_s"] = float(np.median([x["frontend_s"] for x in rs]))
             s["backend_median_s"] = float(np.median([x["backend_s"] for x in rs]))
             s["backend_p95_s"] = float(np.percentile([x["backend_s"] for x in rs], 95))
             s["frontend_share"] = float(np.sum([x["frontend_s"] for x in rs]) / max(np.sum(times), 1e-12))
             s["iterations_median"] = float(np.median([x["iterations"] for x in rs]))
+        if p == "r":
+            s["repair_tried"] = int(sum(bool(x.get("repair")) for x in rs))
+            s["repaired"] = int(sum(bool(x.get("repaired")) for x in rs))
+            s["repaired_by"] = dict(Counter(x["repair"][-1]["step"] for x in rs if x.get("repaired")).most_common())
         if "plan_s" in rs[0]:
             s["plan_median_s"] = float(np.median([x["plan_s"] for x in rs]))
             s["simplify_median_s"] = float(np.median([x["simplify_s"] for x in rs]))
@@ -98,7 +102,7 @@ def table(summary: dict, planners: str, names: dict[str, str]) -> str:
         lines.append(f"| {name} | " + " | ".join(fn(summary[p], p) for p in cols) + " |")
 
     def split(s, p):
-        if p == "a":
+        if p in ("a", "r"):
             return f"{s['frontend_median_s']:.3f} / {s['backend_median_s']:.3f}"
         if "plan_median_s" in s:
             return f"plan {s['plan_median_s']:.3f} / simplify {s['simplify_median_s']:.3f}"
@@ -122,7 +126,9 @@ def table(summary: dict, planners: str, names: dict[str, str]) -> str:
         row("tasks with an independent cusp-free path (one drive direction)", lambda s, p: f"{s['cuspfree_tasks']} of {s['cuspfree_judged']}")
         row("**high quality** on tasks with a cusp-free path", lambda s, p: pct(s["high_quality_rate_cuspfree"]))
         row("high quality on tasks without one (a path the oracle missed)", lambda s, p: str(s["high_quality_without_cuspfree_path"]))
-    row("converged (IPOPT)", lambda s, p: pct(s["converged_rate"]) if p == "a" else "n/a")
+    row("converged (IPOPT)", lambda s, p: pct(s["converged_rate"]) if p in ("a", "r") else "n/a")
+    if "r" in cols:
+        row("repair ladder: plans rejected / repaired", lambda s, p: f"{s['repair_tried']} / {s['repaired']}" if p == "r" else "n/a")
     row("mean exact clearance (m) †", lambda s, p: fmt(s["mean_min_clearance_m"], ".4f"))
     row("mean smoothness (m², lower = smoother) †", lambda s, p: fmt(s["mean_smoothness"], ".2e"))
     row("mean base path length (m) †", lambda s, p: fmt(s["mean_base_path_length_m"], ".2f"))
@@ -202,6 +208,11 @@ def report_md(result: dict, command: str, mach: str) -> str:
         a = summ["a"]
         md.append(f"- (a) time split: front end {100 * a['frontend_share']:.1f} % of the total, back end (IPOPT) the rest; back end median "
                   f"{a['backend_median_s']:.3f} s, p95 {a['backend_p95_s']:.3f} s; median {a['iterations_median']:.0f} IPOPT iterations")  # fmt: skip
+    if "r" in summ:
+        r = summ["r"]
+        md.append(f"- (r) the repair ladder ({', '.join(f'{k} = {v}' for k, v in (meta.get('repair') or {}).items())}): "
+                  f"{r['repair_tried']} plans rejected by the chunk's label, {r['repaired']} repaired, by the step: {r['repaired_by']}; "
+                  "its first plan is (a)'s, and its time includes every re-plan and label check")  # fmt: skip
     for p in meta["planners"]:
         if p in summ:
             md.append(f"- ({p}) statuses: {summ[p]['status_counts']}")

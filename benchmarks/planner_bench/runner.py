@@ -38,12 +38,14 @@ from .tasks import load_or_sample_tasks, progress_bar, source_hash
 
 DENSE_PER_SEGMENT = 10  # plan.dense() default, as the generator's dense_per_segment
 PEERS = ("c", "d", "e")
+EXPERTS = ("a", "r")  # the expert as the generator runs it, and with its repair ladder
+PLANNERS = "arbcde"
 #: what a cached feasibility verdict depends on besides the task set
 FEASIBILITY_SOURCES = ("benchmarks/planner_bench/peers.py", "planner/quality.py", "datagen/chunks.py")
 
 
 def planner_names(bit_times: tuple[float, float] = (1.0, 10.0)) -> dict[str, str]:
-    return {"a": "expert planner (A* + IPOPT)", "b": "front end alone", "c": "OMPL RRT-Connect + simplify (RS x R6)",
+    return {"a": "expert planner (A* + IPOPT)", "r": "expert + repair ladder", "b": "front end alone", "c": "OMPL RRT-Connect + simplify (RS x R6)",
             "d": f"OMPL BIT* {bit_times[0]:g} s (RS x R6)", "e": f"OMPL BIT* {bit_times[1]:g} s (RS x R6)"}  # fmt: skip
 
 
@@ -89,25 +91,41 @@ def run_peer(peer: OMPLPeer, robot, scene, world, checker, task) -> dict:
     return {**r, **judge(robot, world, checker, task, path, r["exact"])}
 
 
+def run_expert(ctx: Context, scene, world, checker, task, repair: bool) -> dict:
+    """The expert's record; ``repair``: with the repair ladder, whose ``accept`` is the label
+    this benchmark gives (the chunk's defects), its checks counted in the time."""
+    robot, planner = ctx.robot, ctx.planner
+
+    def accept(plan) -> list[str]:
+        return judge(robot, world, checker, task, plan.dense(DENSE_PER_SEGMENT), plan.success)["defects"]
+
+    c0 = time.process_time()
+    plan = planner.plan(scene, task, "converged", accept=accept if repair else None)
+    cpu = time.process_time() - c0
+    returned = plan.guess is not None and not plan.status.startswith("error")
+    dense = plan.dense(DENSE_PER_SEGMENT) if returned else None
+    rec = {"time_s": plan.frontend_time_s + plan.solve_time_s + plan.check_time_s, "frontend_s": plan.frontend_time_s,
+           "backend_s": plan.solve_time_s, "check_s": plan.check_time_s, "cpu_s": cpu, "status": plan.status,
+           "converged": bool(plan.success), "iterations": plan.iterations, "astar_expansions": plan.info.get("astar_expansions"),
+           "astar_reason": plan.info.get("astar_reason"), "astar_cusps": plan.info.get("astar_cusps"),
+           "astar_first_reason": plan.info.get("astar_first_reason"), "astar_first_cusps": plan.info.get("astar_first_cusps"),
+           "constraint_violation": float(plan.constraint_violation),
+           **judge(robot, world, checker, task, dense, plan.success)}  # fmt: skip
+    if repair:
+        rec["repair"] = plan.info.get("repair", [])
+        rec["repaired"] = bool(plan.info.get("repaired", False))
+    return rec
+
+
 def run_task(ctx: Context, scene, world, checker, task, planners: str) -> dict:
     from planner.expert import dense_trajectory
 
     robot, planner = ctx.robot, ctx.planner
     rec = {"task_id": task.task_id, "scene_id": task.scene_id, "seed": task.seed, "region": task.region,
            "start_goal_distance_m": float(np.linalg.norm(task.start_q[:2] - task.target_T[:2, 3]))}  # fmt: skip
-    if "a" in planners:
-        c0 = time.process_time()
-        plan = planner.plan(scene, task, "converged")
-        cpu = time.process_time() - c0
-        returned = plan.guess is not None and not plan.status.startswith("error")
-        dense = plan.dense(DENSE_PER_SEGMENT) if returned else None
-        rec["a"] = {"time_s": plan.frontend_time_s + plan.solve_time_s, "frontend_s": plan.frontend_time_s,
-                    "backend_s": plan.solve_time_s, "cpu_s": cpu, "status": plan.status, "converged": bool(plan.success),
-                    "iterations": plan.iterations, "astar_expansions": plan.info.get("astar_expansions"),
-                    "astar_reason": plan.info.get("astar_reason"), "astar_cusps": plan.info.get("astar_cusps"),
-                    "astar_first_reason": plan.info.get("astar_first_reason"), "astar_first_cusps": plan.info.get("astar_first_cusps"),
-                    "constraint_violation": float(plan.constraint_violation),
-                    **judge(robot, world, checker, task, dense, plan.success)}  # fmt: skip
+    for p in EXPERTS:
+        if p in planners:
+            rec[p] = run_expert(ctx, scene, world, checker, task, repair=p == "r")
     if "b" in planners:
         rng = np.random.default_rng(task.seed)
         c0, t0 = time.process_time(), time.perf_counter()
@@ -290,17 +308,18 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
                   planner_options: dict | None = None, feasibility_methods: tuple[str, ...] = ("decoupled",),
                   cuspfree: bool = False, feasibility_workers: int = 1) -> dict:  # fmt: skip
     """The benchmark's core: sample / load tasks, solve them with ``planners`` (a subset of
-    "abcde"), label everything; with ``feasibility_time_s > 0`` decide feasibility with the oracles
+    "arbcde"), label everything; with ``feasibility_time_s > 0`` decide feasibility with the oracles
     ``feasibility_methods`` on ``feasibility_tasks`` of them (all by default). ``peer_tasks``: the OMPL peers run on
     that evenly spread subset only (all by default). ``planner_options``: top-level
     ``PlannerConfig`` overrides for the expert (the task set is sampled with the defaults, so
     runs with different options plan the same tasks). Returns ``{"records", "summary", "meta"}``."""
+    from planner.config import REPAIR_STEPS
     from planner.expert import ExpertPlanner
     from planner.robot import load_robot
 
     from .report import summarize
 
-    planners = "".join(p for p in "abcde" if p in planners)
+    planners = "".join(p for p in PLANNERS if p in planners)
     meta: dict = {"n_tasks_requested": n_tasks, "n_scenes": n_scenes, "seed": seed, "planners": planners,
                   "names": planner_names(bit_times), "bit_times_s": list(bit_times)}  # fmt: skip
     t0 = time.perf_counter()
@@ -328,10 +347,14 @@ def run_benchmark(n_tasks: int = 100, n_scenes: int = 5, seed: int = 0, planners
                         "scene_build_s": ts["scene_build_s"], "per_scene": ts["per_scene"],
                         "sample_workers": ts.get("workers", 1)}  # fmt: skip
     tasks = ts["tasks"]
-    if planner_options:  # the expert under test plans with the overrides; the tasks stay the defaults'
+    options = dict(planner_options or {})
+    if "r" in planners and not options.get("repair", {}).get("attempts"):  # (r): the whole ladder unless told
+        options["repair"] = {**options.get("repair", {}), "attempts": len(REPAIR_STEPS)}
+    if options:  # the expert under test plans with the overrides; the tasks stay the defaults'
         from planner.config import PlannerConfig
 
-        ctx.planner = ExpertPlanner(robot, PlannerConfig.from_dict({**planner.cfg.to_dict(), **planner_options}))
+        ctx.planner = ExpertPlanner(robot, PlannerConfig.from_dict({**planner.cfg.to_dict(), **options}))
+    meta["repair"] = ctx.planner.cfg.repair.to_dict() if "r" in planners else None
     cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     if pin_cpu is not None and hasattr(os, "sched_setaffinity"):  # planning on one core (after any sampling pool)
         os.sched_setaffinity(0, {pin_cpu})

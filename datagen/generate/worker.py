@@ -149,22 +149,38 @@ def run_candidate(ctx: WorkerContext, unit: Unit, i: int, timings: Counter) -> t
     if task is None:
         rec["rejections"] = rej.as_dict()
         return rec, None
+    checked: dict = {}  # id(plan) -> (plan, chunk, stored, label): the repair ladder's checks, reused below
+
+    def chunk_and_label(plan):
+        t0 = time.perf_counter()
+        chunk, stored = make_chunk(plan, task, cfg.horizon, cfg.dense_per_segment, cfg.min_base_path_m)
+        timings["observations"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        # the label is computed on the chunk as stored: what a reader checks is what was labelled
+        lab = ctx.label(ctx.robot, scene.collision_world(), stored, task, bool(plan.success), checker=ctx.checker(scene))
+        timings["validation"] += time.perf_counter() - t0
+        checked[id(plan)] = (plan, chunk, stored, lab)
+        return chunk, stored, lab
+
+    def accept(plan) -> list[str]:  # the planner's repair ladder (planner.repair) asks before it re-plans
+        return list(chunk_and_label(plan)[2].defects)
+
+    # the ladder is the planner's option ([planner.repair]); a planner without one is called as before
+    repair = getattr(getattr(getattr(ctx.planner, "cfg", None), "repair", None), "attempts", 0)
+    kw = {"accept": accept} if repair and unit.mode == "converged" else {}
     t0 = time.perf_counter()
-    plan = ctx.planner.plan(scene, task, unit.mode, np.random.default_rng(plan_ss))
-    timings["planning"] += time.perf_counter() - t0
+    plan = ctx.planner.plan(scene, task, unit.mode, np.random.default_rng(plan_ss), **kw)
+    timings["planning"] += time.perf_counter() - t0 - getattr(plan, "check_time_s", 0.0)
     if str(plan.status) in budget.TIME_LIMIT_STATUSES:  # IPOPT's own time limit: load, not the task
         raise budget.DeadlineExceeded("back_end", budget.remaining() or 0.0)
     budget.check("labelling")
-    t0 = time.perf_counter()
-    chunk, stored = make_chunk(plan, task, cfg.horizon, cfg.dense_per_segment, cfg.min_base_path_m)
-    timings["observations"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    # the label is computed on the chunk as stored: what a reader checks is what was labelled
-    lab = ctx.label(ctx.robot, scene.collision_world(), stored, task, bool(plan.success), checker=ctx.checker(scene))
-    timings["validation"] += time.perf_counter() - t0
+    hit = checked.get(id(plan))
+    chunk, stored, lab = hit[1:] if hit is not None and hit[0] is plan else chunk_and_label(plan)
     m = metrics_dict(lab.metrics)
     rec.update(status=str(plan.status), mode=unit.mode, quality=str(lab.quality), defects=sorted(map(str, lab.defects)),
                iterations=int(plan.iterations), solve_time_s=float(plan.solve_time_s))
+    if "repair" in plan.info:  # the steps the ladder tried, and whether one was accepted
+        rec.update(repair=[str(s["step"]) for s in plan.info["repair"]], repaired=bool(plan.info["repaired"]))
     if unit.mode == "relaxed":
         rec["relaxation"] = relaxation_of(plan)
     if unit.stream == "rl_sub":

@@ -77,10 +77,19 @@ def _check_summary(res, planners):
 
 
 @pytest.mark.slow
-def test_benchmark_core_a_b(cache_dir):
-    res = runner.run_benchmark(n_tasks=2, n_scenes=1, seed=0, planners="ab", cache_dir=cache_dir, progress=False)
+def test_benchmark_core_a_r_b(cache_dir):
+    res = runner.run_benchmark(n_tasks=2, n_scenes=1, seed=0, planners="arb", cache_dir=cache_dir, progress=False)
     assert not res["meta"]["task_set"]["cached"]
-    _check_summary(res, "ab")
+    _check_summary(res, "arb")
+    # (r) starts from (a)'s plan, checks it with the chunk's label and re-plans only what that rejects
+    assert res["meta"]["repair"]["attempts"] == 5
+    for rec in res["records"]:
+        a, r = rec["a"], rec["r"]
+        assert r["check_s"] > 0 and r["time_s"] == pytest.approx(r["frontend_s"] + r["backend_s"] + r["check_s"])
+        assert r["repair"] == [] if a["high_quality"] else r["repair"][0] == {"step": "plan", "defects": a["defects"] if a["converged"] else ["not_converged"]}
+        assert r["high_quality"] == (a["high_quality"] or r["repaired"])
+    s = res["summary"]["r"]
+    assert s["repair_tried"] == sum(not rec["a"]["high_quality"] for rec in res["records"]) and s["high_quality_rate"] >= res["summary"]["a"]["high_quality_rate"]
     # the task set is cached: a rerun does not resample it and sees the same tasks
     res2 = runner.run_benchmark(n_tasks=2, n_scenes=1, seed=0, planners="b", cache_dir=cache_dir, progress=False)
     assert res2["meta"]["task_set"]["cached"]

@@ -154,3 +154,75 @@ def test_a_spent_budget_or_a_cusp_retries_without_cusps(robot, proc_scene, solve
     _, _, _, info = off.front_end(proc_scene, task, np.random.default_rng(task.seed))
     assert len(calls) == 1 and info["astar_reason"] == ("ok" if first == "cusp" else first)
     assert info["astar_cusps"] == (1 if first == "cusp" else 0)
+
+
+class _Accept:
+    """An ``accept`` that rejects its first ``reject`` calls (counting them)."""
+
+    def __init__(self, reject: int):
+        self.reject, self.calls = reject, 0
+
+    def __call__(self, plan):
+        self.calls += 1
+        return ["collision"] if self.calls <= self.reject else []
+
+
+def _spy_solves(planner, monkeypatch):
+    scales, real = [], planner.nlp.solve
+
+    def solve(*a, **k):
+        scales.append(k.get("weight_scale", 1.0))
+        return real(*a, **k)
+
+    monkeypatch.setattr(planner.nlp, "solve", solve)
+    return scales
+
+
+def test_a_rejected_plan_is_replanned_along_the_repair_ladder(planner, proc_scene, solved, monkeypatch):
+    """A plan its caller rejects is re-solved with the weights scaled up, then from a fresh IK
+    goal, ...: the first accepted step's plan is returned, with every attempt's time."""
+    from planner.config import REPAIR_STEPS
+
+    task, _ = solved[0]
+    first = planner.plan(proc_scene, task, "converged", np.random.default_rng(task.seed))
+    monkeypatch.setattr(planner.cfg.repair, "attempts", len(REPAIR_STEPS))
+    scales = _spy_solves(planner, monkeypatch)
+    ik_calls, real_ik = [], planner.ik.solve
+    monkeypatch.setattr(planner.ik, "solve", lambda *a, **k: ik_calls.append(1) or real_ik(*a, **k))
+    acc = _Accept(reject=2)  # the first plan and weights_up rejected; new_goal accepted
+    plan = planner.plan(proc_scene, task, "converged", np.random.default_rng(task.seed), accept=acc)
+    f = planner.cfg.repair.weight_factor
+    assert acc.calls == 3 and scales == [1.0, f, 1.0] and len(ik_calls) == 1
+    assert [s["step"] for s in plan.info["repair"]] == ["plan", "weights_up", "new_goal"] and plan.info["repaired"]
+    assert plan.info["repair"][-1]["defects"] == [] and plan.success
+    assert plan.frontend_time_s + plan.solve_time_s > first.frontend_time_s + first.solve_time_s and plan.check_time_s > 0
+    np.testing.assert_array_equal(plan.q[0], task.start_q)
+
+
+def test_a_plan_every_step_rejects_returns_the_first_and_the_ladder_is_off_by_default(planner, proc_scene, solved, monkeypatch):
+    task, _ = solved[0]
+    rng = lambda: np.random.default_rng(task.seed)  # noqa: E731
+    first = planner.plan(proc_scene, task, "converged", rng())
+    off = _Accept(reject=99)
+    assert planner.cfg.repair.attempts == 0
+    np.testing.assert_array_equal(planner.plan(proc_scene, task, "converged", rng(), accept=off).q, first.q)
+    assert off.calls == 0  # off: accept is never asked
+    monkeypatch.setattr(planner.cfg.repair, "attempts", 2)
+    never = _Accept(reject=99)
+    plan = planner.plan(proc_scene, task, "converged", rng(), accept=never)
+    np.testing.assert_array_equal(plan.q, first.q)
+    assert never.calls == 3 and not plan.info["repaired"]
+    assert [s["step"] for s in plan.info["repair"]] == ["plan", "weights_up", "new_goal"]
+    monkeypatch.setattr(planner.cfg.repair, "time_budget_s", 1e-9)  # spent before the first step
+    plan = planner.plan(proc_scene, task, "converged", rng(), accept=_Accept(reject=99))
+    assert plan.info["repair"][1:] == [{"step": "weights_up", "skipped": "time_budget"}]
+    # relaxed solves are never repaired: their defects are what the rl split wants
+    assert "repair" not in planner.plan(proc_scene, task, "relaxed", rng(), accept=_Accept(reject=99)).info
+
+
+def test_repair_settings_are_checked_in_one_line():
+    from planner.errors import PlannerUserError
+
+    for bad in ({"attempts": 6}, {"attempts": -1}, {"time_budget_s": 0}, {"weight_factor": 1.0}):
+        with pytest.raises(PlannerUserError, match=r"planner\.repair\."):
+            PlannerConfig.from_dict({**PlannerConfig().to_dict(), "repair": bad})
