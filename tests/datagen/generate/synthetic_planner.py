@@ -15,6 +15,7 @@ import math
 import os
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -80,11 +81,43 @@ class SyntheticPlanner:
                     mode == "converged", 10, 0.001, 0.0, 1.0, 0.0)
 
 
+#: task ids that this worker process's RepairingSyntheticPlanner repaired (``label`` passes them)
+_REPAIRED: set = set()
+
+
+class RepairingSyntheticPlanner(SyntheticPlanner):
+    """A one-step repair ladder (``cfg.repair.attempts``, as ``ExpertPlanner``): a converged plan
+    the worker's ``accept`` rejects is replaced by one the label passes, and that one is checked
+    too. A missing ``accept``, or defects other than the label's, end as a failed plan."""
+
+    cfg = SimpleNamespace(repair=SimpleNamespace(attempts=1))
+
+    def plan(self, scene, task, mode="converged", rng=None, accept=None):
+        first = super().plan(scene, task, mode, rng)
+        if mode != "converged":
+            return first
+        if accept is None:
+            return Plan(first.q, 5.0, mode, "no_accept", False, 0, 0.0, 0.0, 1.0, 0.0)
+        defects = accept(first)
+        if defects != ([] if task.seed % 4 else ["goal"]):
+            return Plan(first.q, 5.0, mode, "accept_mismatch", False, 0, 0.0, 0.0, 1.0, 0.0)
+        if not defects:
+            first.check_time_s = 1e-4
+            return first
+        _REPAIRED.add(task.task_id)
+        fixed = Plan(first.q.copy(), 5.0, mode, "Solve_Succeeded", True, 10, 0.001, 0.0, 1.0, 0.0,
+                     info={"repair": [{"step": "plan", "defects": defects}, {"step": "weights_up", "defects": []}], "repaired": True})
+        if accept(fixed):
+            return Plan(first.q, 5.0, mode, "accept_mismatch", False, 0, 0.0, 0.0, 1.0, 0.0)
+        fixed.check_time_s = 2e-4
+        return fixed
+
+
 def label(robot, world, q_traj, task, converged, checker=None):
     """Same signature as ``planner.quality.label``."""
     d = np.asarray(q_traj)
     err = float(np.linalg.norm(K.tool_pose(robot, d[-1])[:3, 3] - task.target_pos))
-    high = converged and task.seed % 4 != 0
+    high = converged and (task.seed % 4 != 0 or task.task_id in _REPAIRED)
     m = Metrics(high, err, 0.0, 0.1, False, 0.0, float(np.linalg.norm(np.diff(d[:, :2], axis=0), axis=1).sum()),
                 float(np.abs(np.diff(d[:, 3:], axis=0)).sum()), 0.0, 0.0)
     return Label("high" if high else "suboptimal", [] if high else ["goal"], m)

@@ -108,6 +108,21 @@ def test_two_workers_same_rows(reference, tmp_path):
     _assert_same(reference, tmp_path / "ds")
 
 
+def test_a_planner_with_a_repair_ladder_is_asked_with_the_rows_label(tmp_path):
+    """With the planner's ladder on (``cfg.repair.attempts``), the worker passes ``accept``: the
+    stored chunk's defects. A plan it repairs becomes a row with its repair steps recorded."""
+    p = tmp_path / "repair.toml"
+    p.write_text(SYNTH.format(workers=1, executor="pool").replace("synthetic_planner:SyntheticPlanner",
+                                                                  "synthetic_planner:RepairingSyntheticPlanner"))
+    ref = generate(load_pipeline(_pipeline(tmp_path, 1)), tmp_path / "ref", progress=False)
+    rep = generate(load_pipeline(p), tmp_path / "ds", progress=False)
+    assert not any(s in rep.status for s in ("no_accept", "accept_mismatch")) and not any(s.startswith("error") for s in rep.status)
+    assert ref.high < ref.converged and rep.high == rep.converged  # every rejected plan was repaired
+    assert rep.rows == ref.rows and rep.candidates < ref.candidates
+    t = _rows(tmp_path / "ds")
+    assert (np.array(t.column("quality").to_pylist())[np.array(t.column("split").to_pylist()) == "il"] == "high").all()
+
+
 def test_finished_dataset_is_not_redone_and_foreign_dir_is_refused(reference, tmp_path):
     rep = generate(load_pipeline(_pipeline(tmp_path, 1)), reference, progress=False)
     assert rep.already_complete
