@@ -8,6 +8,7 @@ commands with `datagen generate --config paper --scenes 1 --unseen-scenes 1 --sc
 from __future__ import annotations
 
 import csv
+import os
 
 import pytest
 
@@ -50,10 +51,15 @@ def one_scene(tmp_path_factory):
     return root
 
 
+#: the second frame repeats the same 2.5-minute check under the CPU configurations' choice; the
+#: suite runs it with RLMM_EXTENDED_TESTS=1 (it was a third of the suite's 16 minutes on a slow day)
+EXTENDED = pytest.mark.skipif(not os.environ.get("RLMM_EXTENDED_TESTS"), reason="set RLMM_EXTENDED_TESTS=1 for the goal-frame overfit check")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("frame", [
     "",  # the defaults: robot-centric (start) frame, per-channel statistics (paper)
-    'action_frame = "goal"\nnormalization = "waypoint"\n',  # the CPU configurations' choice
+    pytest.param('action_frame = "goal"\nnormalization = "waypoint"\n', marks=EXTENDED),  # the CPU configurations' choice
 ], ids=["start_frame", "goal_frame"])
 def test_base_flow_reproduces_its_training_rows_when_executed(one_scene, tmp_path, frame):
     cfg = tmp_path / "overfit.toml"
