@@ -167,7 +167,7 @@ class RelaxedMode(StrictConfig):
                                    f"{self.joint_slack_rad}, {self.joint_penalty}")  # fmt: skip
 
 
-#: the repair ladder's steps, in order (planner.expert.REPAIR_STEPS says what each changes)
+#: the repair ladder's steps, in order (ExpertPlanner._repair_step says what each changes)
 REPAIR_STEPS = ("weights_up", "new_goal", "weights_down", "new_goal", "early_arm")
 
 
