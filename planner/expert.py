@@ -221,12 +221,17 @@ class ExpertPlanner:
             return False, "target_in_obstacle"
         if robot_clearance(self.robot, scene.esdf, task.start_q) < 0:
             return False, "start_in_collision"
-        ik = self.ik.solve(scene.esdf, self._free_pose, task.target_goal_points, task.target_T, rng, start_xy=task.start_q[:2], exact=self._exact_free)
+        ik = self._task_ik(scene, task, rng)
         if ik.q is None:
             return False, f"ik_{ik.reason}"
         return True, "ok"
 
     # ------------------------------------------------------------------ planning
+    def _task_ik(self, scene, task: Task, rng):
+        """A whole-body goal configuration for ``task``'s target (``WholeBodyIK.solve``)."""
+        return self.ik.solve(scene.esdf, self._free_pose, task.target_goal_points, task.target_T, rng, start_xy=task.start_q[:2],
+                             exact=self._exact_free)  # fmt: skip
+
     def front_end(self, scene, task: Task, rng: np.random.Generator, goal_q: np.ndarray | None = None,
                   arm_blend_start: float = 0.5) -> tuple[np.ndarray | None, float, str, dict]:  # fmt: skip
         """Initial guess ``[K, 9]`` and duration, or (None, 0, reason, info). ``goal_q``: the
@@ -235,7 +240,7 @@ class ExpertPlanner:
         self.set_scene(scene)
         q_goal = task.goal_q if goal_q is None else goal_q
         if q_goal is None:
-            ik = self.ik.solve(scene.esdf, self._free_pose, task.target_goal_points, task.target_T, rng, start_xy=task.start_q[:2], exact=self._exact_free)
+            ik = self._task_ik(scene, task, rng)
             if ik.q is None:
                 return None, 0.0, f"ik_{ik.reason}", {}
             q_goal = ik.q
@@ -372,8 +377,7 @@ class ExpertPlanner:
             return self._solve(scene, task, "converged", rng, self._front(scene, task, rng, arm_blend_start=0.0))
         if step == "new_goal":
             t0 = time.perf_counter()
-            ik = self.ik.solve(scene.esdf, self._free_pose, task.target_goal_points, task.target_T, rng, start_xy=task.start_q[:2],
-                               exact=self._exact_free)  # fmt: skip
+            ik = self._task_ik(scene, task, rng)
             if ik.q is None or not self._goal_base_reachable(ik.q[:3]):
                 return self._failed(task, "converged", f"frontend_failed:ik_{ik.reason if ik.q is None else 'goal_base_blocked'}",
                                     time.perf_counter() - t0, {})  # fmt: skip
