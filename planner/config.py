@@ -168,6 +168,8 @@ class RelaxedMode(StrictConfig):
 
 
 #: the repair ladder's steps, in order (ExpertPlanner._repair_step says what each changes)
+#: the front end's last-resort lattice searches (PlannerConfig.astar_last_resorts)
+LAST_RESORTS = ("cuspfree", "long", "tight_cuspfree", "tight")
 REPAIR_STEPS = ("weights_up", "new_goal", "weights_down", "new_goal", "early_arm")
 
 
@@ -259,6 +261,17 @@ class PlannerConfig(StrictConfig):
     # tasks that need it and turns 39 of their 53 into cusp-free lattice paths on the 30
     # paper scenes; the Python loop needs ~50x longer (BENCHMARKS.md, issue 18)
     astar_cuspfree_expansions: int = 20000
+    # when the lattice still has no path (both searches spent their budgets, or none was
+    # found, or the start or the approach pre-pose is blocked): these searches in turn, each
+    # with astar_last_resort_expansions, before the grid fallback; a cusp-free one also runs
+    # on a path with a cusp. "cuspfree" forbids a change of drive direction, "long" may
+    # reverse, "tight_*" use the base box with the labels' clearance threshold
+    # (planner.quality.CLEARANCE_DEFECT_M: closer is a defect anyway) for its 3 cm margin,
+    # for bases parked where that margin leaves no move. On the 25 of 300 paper-scene tasks
+    # that reach them, ("tight_cuspfree", "tight") made 13 plans high quality against 6
+    # before, ("tight_cuspfree", "long", "tight") 11 (BENCHMARKS.md, issue 18). () : off
+    astar_last_resorts: tuple[str, ...] = ("tight_cuspfree", "tight")
+    astar_last_resort_expansions: int = 20000
     # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
     # the back end shortens anyway
     astar_heuristic_weight: float = 2.0
@@ -288,7 +301,10 @@ class PlannerConfig(StrictConfig):
         self.in_range("goal_tolerance_m", "min_duration_s", lo=0.0, lo_open=True)
         self.in_range("self_collision_slack_m", "ik_base_weight", "astar_switch_penalty", "astar_shot_every",
                       "astar_cuspfree_expansions", lo=0.0)
-        self.in_range("ik_seeds", "astar_max_expansions", lo=1)
+        self.in_range("ik_seeds", "astar_max_expansions", "astar_last_resort_expansions", lo=1)
+        bad = sorted(set(self.astar_last_resorts) - set(LAST_RESORTS))
+        if bad:
+            raise PlannerUserError(f"planner.astar_last_resorts: unknown {bad}; choose from {list(LAST_RESORTS)}")
         self.in_range("astar_heuristic_weight", lo=1.0)
         self.in_range("ipopt_print_level", lo=0, hi=12)
         if self.mumps_scaling not in (-2, -1, 0, 1, 3, 4, 7, 8, 77):

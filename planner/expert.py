@@ -25,7 +25,7 @@ from planner.config import RELAXATIONS, REPAIR_STEPS, PlannerConfig, RelaxedMode
 from planner.frontend.hybrid_astar import APPROACH_CLEARANCE_M, FloorField, Footprint, approach_segment, hybrid_astar
 from planner.frontend.ik import WholeBodyIK
 from planner.frontend.reach import ReachMap
-from planner.quality import Checker, self_collision
+from planner.quality import CLEARANCE_DEFECT_M, Checker, self_collision
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
 from planner.tasks import Rejections, Task, TaskConfig, approach_pitch_range, robot_clearance, sample_target_pose, travel_arm
@@ -116,6 +116,9 @@ class ExpertPlanner:
         self.ik = WholeBodyIK(robot, self.cfg)
         self.reach = ReachMap.build(robot)
         self.footprint = Footprint.for_box(robot.base_length, robot.base_width)
+        # the last-resort search's box: the label's own clearance (planner.quality) on a finer
+        # sample grid, for bases parked where the default box's 3 cm margin leaves no move
+        self.footprint_tight = Footprint.for_box(robot.base_length, robot.base_width, margin=CLEARANCE_DEFECT_M, spacing=0.04)
         self._scene_id = None
         self._field = None
         self._world = None
@@ -249,7 +252,7 @@ class ExpertPlanner:
         # optimizer then finds its own goal configuration. Guesses ending on the IK
         # configuration (its spheres may press 3 cm into the ESDF) took 4x the iterations
         _, pre = approach_segment(self._field, self.footprint, np.asarray(q_goal[:3], float))
-        search = partial(hybrid_astar, self._field, self.footprint, task.start_q[:3], pre, kappa_max=self.robot.kappa_max,
+        search = partial(hybrid_astar, self._field, start=task.start_q[:3], goal=pre, footprint=self.footprint, kappa_max=self.robot.kappa_max,
                          heuristic_weight=self.cfg.astar_heuristic_weight, shot_every=self.cfg.astar_shot_every,
                          native=None if self.cfg.backend == "auto" else self.cfg.backend == "native")  # fmt: skip
         res = search(max_expansions=self.cfg.astar_max_expansions, switch_penalty=self.cfg.astar_switch_penalty)
@@ -259,6 +262,19 @@ class ExpertPlanner:
             info.update(astar_cuspfree_expansions=retry.expansions, astar_cuspfree_reason=retry.reason)
             if retry.reason == "ok":
                 info.update(astar_first_reason=res.reason, astar_first_cusps=res.cusps, astar_reason="ok_cuspfree", astar_cusps=0)
+                res = retry
+        # still no lattice path (budget spent, none found, start or pre-pose blocked), or one
+        # with a cusp: the last resorts in turn, before the grid fallback
+        # (PlannerConfig.astar_last_resorts; a cusp-free one also replaces a path with a cusp)
+        for name in self.cfg.astar_last_resorts:
+            tight, cuspfree = name.startswith("tight"), name.endswith("cuspfree")
+            if res.path is not None and res.reason != "budget_grid_fallback" and not (cuspfree and res.cusps > 0):
+                continue  # a lattice path already, and cusp-free unless this search is one
+            retry = search(footprint=self.footprint_tight if tight else self.footprint, max_expansions=self.cfg.astar_last_resort_expansions,
+                           switch_penalty=math.inf if cuspfree else self.cfg.astar_switch_penalty)  # fmt: skip
+            info.update({f"astar_{name}_reason": retry.reason, f"astar_{name}_expansions": retry.expansions})
+            if retry.reason == "ok":
+                info.update(astar_first_reason=info.get("astar_first_reason", res.reason), astar_reason=f"ok_{name}", astar_cusps=retry.cusps)
                 res = retry
         if res.path is None:
             return None, 0.0, f"astar_{res.reason}", info

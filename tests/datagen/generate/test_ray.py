@@ -28,8 +28,12 @@ def test_real_planner_tiny_pool_and_ray_same_rows(tmp_path):
     pipe = load_pipeline("tiny").with_overrides(scenes=1, unseen_scenes=1, workers=2)
     rep = generate(pipe, tmp_path / "pool", progress=False)
     assert rep.rows.get("il", 0) > 0, rep.to_dict()
-    generate(pipe.with_overrides(executor="ray"), tmp_path / "ray", progress=False)
-    _assert_same(tmp_path / "pool", tmp_path / "ray")
+    rep_ray = generate(pipe.with_overrides(executor="ray"), tmp_path / "ray", progress=False)
+    try:
+        _assert_same(tmp_path / "pool", tmp_path / "ray")
+    except AssertionError as e:  # say how the two runs' candidates ended
+        keys = ("rows", "status", "timeouts", "timeouts_final", "worker_hangs")
+        raise AssertionError(f"{e}\npool: {({k: rep.to_dict().get(k) for k in keys})}\nray: {({k: rep_ray.to_dict().get(k) for k in keys})}") from None
 
 
 def _free_port() -> int:
