@@ -271,7 +271,7 @@ class PlannerConfig(StrictConfig):
     # that reach them, ("tight_cuspfree", "tight") made 13 plans high quality against 6
     # before, ("tight_cuspfree", "long", "tight") 11 (BENCHMARKS.md, issue 18). () : off
     astar_last_resorts: tuple[str, ...] = ("tight_cuspfree", "tight")
-    astar_last_resort_expansions: int = 20000
+    astar_last_resort_expansions: int = 3000
     # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
     # the back end shortens anyway
     astar_heuristic_weight: float = 2.0

@@ -229,7 +229,8 @@ def report_md(result: dict, command: str, mach: str) -> str:
 
 def frontend_breakdown(records: list[dict]) -> dict:
     """The expert's records grouped by the front end's outcome (lattice path without / with cusps,
-    a cusp-free retry, the grid fallback): tasks, high quality, median time, defect counts."""
+    a cusp-free retry, a last resort, the grid fallback): tasks, high quality, median time,
+    defect counts."""
     groups: dict[str, list] = {}
     for r in records:
         a = r.get("a")
@@ -237,8 +238,13 @@ def frontend_breakdown(records: list[dict]) -> dict:
             continue
         reason = a["astar_reason"]
         retry_after = "a cusp" if a.get("astar_first_reason") == "ok" else "the budget"
+        first = "a cusp" if a.get("astar_first_reason") == "ok" else a.get("astar_first_reason")
         key = {"ok": "lattice path, no cusp" if not a.get("astar_cusps") else "lattice path with cusp(s)",
-               "ok_cuspfree": f"cusp-free retry after {retry_after}", "budget_grid_fallback": "budget spent: grid fallback"}.get(reason, reason)
+               "ok_cuspfree": f"cusp-free retry after {retry_after}", "budget_grid_fallback": "budget spent: grid fallback",
+               # the last resorts (planner.config.LAST_RESORTS), after what the first search returned
+               "ok_tight_cuspfree": f"last resort: cusp-free on the tight box, after {first}",
+               "ok_tight": f"last resort: tight box, may reverse, after {first}",
+               "ok_long": f"last resort: long search, may reverse, after {first}"}.get(reason, reason)
         groups.setdefault(key, []).append(a)
     out = {}
     for k, rows in groups.items():

@@ -359,3 +359,13 @@ def test_frontend_breakdown_groups_the_expert_by_what_hybrid_astar_returned():
     assert by["lattice path, no cusp"] == {"tasks": 2, "high_quality": 1, "median_time_s": pytest.approx(0.2), "defects": "collision 1"}
     assert by["lattice path with cusp(s)"]["defects"] == "non_smooth 1"
     assert by["budget spent: grid fallback"]["tasks"] == 1 and set(by) == {"lattice path, no cusp", "lattice path with cusp(s)", "budget spent: grid fallback"}
+
+
+def test_frontend_breakdown_names_the_last_resorts_after_what_the_first_search_returned():
+    def rec(reason, first, hq):
+        return {"a": {"astar_reason": reason, "astar_first_reason": first, "astar_cusps": 0, "high_quality": hq, "time_s": 0.5, "defects": []}}
+
+    by = report.frontend_breakdown([rec("ok_tight_cuspfree", "no_path", True), rec("ok_tight_cuspfree", "ok", True),
+                                    rec("ok_tight", "budget_grid_fallback", False), rec("ok_long", "no_path", True)])  # fmt: skip
+    assert set(by) == {"last resort: cusp-free on the tight box, after no_path", "last resort: cusp-free on the tight box, after a cusp",
+                       "last resort: tight box, may reverse, after budget_grid_fallback", "last resort: long search, may reverse, after no_path"}

@@ -150,10 +150,53 @@ def test_a_spent_budget_or_a_cusp_retries_without_cusps(robot, proc_scene, solve
     assert info["astar_reason"] == "ok_cuspfree" and info["astar_cusps"] == 0 and info["astar_cuspfree_reason"] == "ok"
     assert info["astar_first_reason"] == ("ok" if first == "cusp" else first)
     calls.clear()
-    off = ExpertPlanner(robot, PlannerConfig(astar_cuspfree_expansions=0))
+    off = ExpertPlanner(robot, PlannerConfig(astar_cuspfree_expansions=0, astar_last_resorts=()))
     _, _, _, info = off.front_end(proc_scene, task, np.random.default_rng(task.seed))
     assert len(calls) == 1 and info["astar_reason"] == ("ok" if first == "cusp" else first)
     assert info["astar_cusps"] == (1 if first == "cusp" else 0)
+
+
+@pytest.mark.parametrize("first", ["no_path", "budget_grid_fallback"])
+def test_the_last_resort_searches_run_in_turn_on_the_tight_box(robot, proc_scene, solved, monkeypatch, first):
+    """No lattice path after the usual searches (none found, or every budget spent): the
+    default last resorts run in turn, a cusp-free search and then one that may reverse, both
+    with the base box whose margin is the labels' clearance threshold, and the first that
+    finds a path is the guess; with none left the result stands (off: no further search)."""
+    import math
+
+    import planner.expert as E
+    from planner.frontend.hybrid_astar import AStarResult
+    from planner.quality import CLEARANCE_DEFECT_M
+
+    task, _ = solved[0]
+    real, calls = E.hybrid_astar, []
+    n_fail = 1 if first == "no_path" else 3  # the first search; or it, the cusp-free retry and tight_cuspfree
+
+    def fails(*a, **k):
+        calls.append(k)
+        res = real(*a, **k)
+        if len(calls) <= n_fail:
+            return AStarResult(None, 1, "no_path") if first == "no_path" or len(calls) == 3 else \
+                AStarResult(res.path, k["max_expansions"] + 1, "budget_grid_fallback")
+        return res
+
+    monkeypatch.setattr(E, "hybrid_astar", fails)
+    p = ExpertPlanner(robot)
+    assert p.cfg.astar_last_resorts == ("tight_cuspfree", "tight")
+    assert p.footprint_tight.required < p.footprint.required
+    assert p.footprint_tight.required - CLEARANCE_DEFECT_M < p.footprint.required - 0.03  # a finer sample grid too
+    guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
+    assert reason == "ok" and guess is not None
+    name = "tight_cuspfree" if first == "no_path" else "tight"
+    assert len(calls) == n_fail + 1 and calls[-1]["footprint"] is p.footprint_tight
+    assert calls[-1]["switch_penalty"] == (math.inf if name == "tight_cuspfree" else p.cfg.astar_switch_penalty)
+    assert info["astar_reason"] == f"ok_{name}" and info["astar_first_reason"] == first
+    assert all(c["footprint"] is p.footprint for c in calls[:-1][:2])
+    calls.clear()
+    off = ExpertPlanner(robot, PlannerConfig(astar_last_resorts=()))
+    _, _, reason, info = off.front_end(proc_scene, task, np.random.default_rng(task.seed))
+    assert len(calls) == min(n_fail, 2) and info["astar_reason"] == first
+    assert reason == ("astar_no_path" if first == "no_path" else "ok")  # the grid fallback's guess
 
 
 class _Accept:
