@@ -167,9 +167,9 @@ class RelaxedMode(StrictConfig):
                                    f"{self.joint_slack_rad}, {self.joint_penalty}")  # fmt: skip
 
 
-#: the repair ladder's steps, in order (ExpertPlanner._repair_step says what each changes)
 #: the front end's last-resort lattice searches (PlannerConfig.astar_last_resorts)
 LAST_RESORTS = ("cuspfree", "long", "tight_cuspfree", "tight")
+#: the repair ladder's steps, in order (ExpertPlanner._repair_step says what each changes)
 REPAIR_STEPS = ("weights_up", "new_goal", "weights_down", "new_goal", "early_arm")
 
 
