@@ -267,10 +267,12 @@ class PlannerConfig(StrictConfig):
     # on a path with a cusp. "cuspfree" forbids a change of drive direction, "long" may
     # reverse, "tight_*" use the base box with the labels' clearance threshold
     # (planner.quality.CLEARANCE_DEFECT_M: closer is a defect anyway) for its 3 cm margin,
-    # for bases parked where that margin leaves no move. () : off. On 300 paper-scene tasks
-    # the default took high quality from 239 to 246 plans for 8 % more mean planning time;
-    # 20,000 expansions each cost 37 % more time, "long" first fewer plans (docs/DECISIONS.md)
-    astar_last_resorts: tuple[str, ...] = ("tight_cuspfree", "tight")
+    # for bases parked where that margin leaves no move. () : off. The default, cusp-free
+    # on the tight box only, gained plans on three task draws and lost none; "tight" after
+    # it (cusps allowed) lost as many as it gained: its cusped paths pass Appendix B but
+    # are kinks in the chunk, where the grid path sometimes optimizes into a smooth plan
+    # (docs/DECISIONS.md)
+    astar_last_resorts: tuple[str, ...] = ("tight_cuspfree",)
     astar_last_resort_expansions: int = 3000
     # weighted A* (f = g + w h): w = 2 cuts expansions ~3x for ~4 % longer base paths, which
     # the back end shortens anyway

@@ -159,9 +159,10 @@ def test_a_spent_budget_or_a_cusp_retries_without_cusps(robot, proc_scene, solve
 @pytest.mark.parametrize("first", ["no_path", "budget_grid_fallback"])
 def test_the_last_resort_searches_run_in_turn_on_the_tight_box(robot, proc_scene, solved, monkeypatch, first):
     """No lattice path after the usual searches (none found, or every budget spent): the
-    default last resorts run in turn, a cusp-free search and then one that may reverse, both
-    with the base box whose margin is the labels' clearance threshold, and the first that
-    finds a path is the guess; with none left the result stands (off: no further search)."""
+    last resorts run in turn, here a cusp-free search (the default) and then one that may
+    reverse, both with the base box whose margin is the labels' clearance threshold, and the
+    first that finds a path is the guess; with none left the result stands (off: no further
+    search)."""
     import math
 
     import planner.expert as E
@@ -181,8 +182,8 @@ def test_the_last_resort_searches_run_in_turn_on_the_tight_box(robot, proc_scene
         return res
 
     monkeypatch.setattr(E, "hybrid_astar", fails)
-    p = ExpertPlanner(robot)
-    assert p.cfg.astar_last_resorts == ("tight_cuspfree", "tight")
+    assert ExpertPlanner(robot).cfg.astar_last_resorts == ("tight_cuspfree",)
+    p = ExpertPlanner(robot, PlannerConfig(astar_last_resorts=("tight_cuspfree", "tight")))  # the cusped one after it too
     assert p.footprint_tight.required < p.footprint.required
     assert p.footprint_tight.required - CLEARANCE_DEFECT_M < p.footprint.required - 0.03  # a finer sample grid too
     guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
