@@ -167,8 +167,10 @@ class RelaxedMode(StrictConfig):
                                    f"{self.joint_slack_rad}, {self.joint_penalty}")  # fmt: skip
 
 
-#: the front end's last-resort lattice searches (PlannerConfig.astar_last_resorts)
-LAST_RESORTS = ("cuspfree", "long", "tight_cuspfree", "tight")
+#: the front end's last-resort lattice searches (PlannerConfig.astar_last_resorts): name ->
+#: (on the tight box, cusps forbidden). A cusp-free search on the default box is the retry
+#: that runs before them (astar_cuspfree_expansions)
+LAST_RESORTS = {"tight_cuspfree": (True, True), "tight": (True, False), "long": (False, False)}
 #: the repair ladder's steps, in order (ExpertPlanner._repair_step says what each changes)
 REPAIR_STEPS = ("weights_up", "new_goal", "weights_down", "new_goal", "early_arm")
 
@@ -264,8 +266,8 @@ class PlannerConfig(StrictConfig):
     # when the lattice still has no path (both searches spent their budgets, or none was
     # found, or the start or the approach pre-pose is blocked): these searches in turn, each
     # with astar_last_resort_expansions, before the grid fallback; a cusp-free one also runs
-    # on a path with a cusp. "cuspfree" forbids a change of drive direction, "long" may
-    # reverse, "tight_*" use the base box with the labels' clearance threshold
+    # on a path with a cusp. "*cuspfree" forbids a change of drive direction, "long" may
+    # reverse on the default box, "tight*" use the base box with the labels' clearance threshold
     # (planner.quality.CLEARANCE_DEFECT_M: closer is a defect anyway) for its 3 cm margin,
     # for bases parked where that margin leaves no move. () : off. The default, cusp-free
     # on the tight box only, gained plans on three task draws and lost none; "tight" after

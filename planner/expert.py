@@ -21,7 +21,7 @@ import numpy as np
 
 from planner import budget
 from planner.backend.nlp import Softening, SolveResult, TrajectoryNLP
-from planner.config import RELAXATIONS, REPAIR_STEPS, PlannerConfig, RelaxedMode
+from planner.config import LAST_RESORTS, RELAXATIONS, REPAIR_STEPS, PlannerConfig, RelaxedMode
 from planner.frontend.hybrid_astar import APPROACH_CLEARANCE_M, FloorField, Footprint, approach_segment, hybrid_astar
 from planner.frontend.ik import WholeBodyIK
 from planner.frontend.reach import ReachMap
@@ -267,7 +267,7 @@ class ExpertPlanner:
         # with a cusp: the last resorts in turn, before the grid fallback
         # (PlannerConfig.astar_last_resorts; a cusp-free one also replaces a path with a cusp)
         for name in self.cfg.astar_last_resorts:
-            tight, cuspfree = name.startswith("tight"), name.endswith("cuspfree")
+            tight, cuspfree = LAST_RESORTS[name]
             if res.path is not None and res.reason != "budget_grid_fallback" and not (cuspfree and res.cusps > 0):
                 continue  # a lattice path already, and cusp-free unless this search is one
             retry = search(footprint=self.footprint_tight if tight else self.footprint, max_expansions=self.cfg.astar_last_resort_expansions,
