@@ -10,7 +10,9 @@ succeed, so rows would depend on machine load.
 Here the budget is a deadline the caller opens (``with deadline(s): ...``) and the planner
 *checks* at the seams of its own work: each task-sampling attempt, after the IK, after the
 front end, after the back end (``check``). IPOPT bounds itself with its own
-``max_wall_time`` / ``max_cpu_time`` options (``backend/nlp.py``). So a stage is never cut
+``max_cpu_time`` option and a ``max_wall_time`` that follows the open budget's length
+(``total``, ``backend/nlp.py``), so a retry with a larger budget is not stopped at the same
+wall-time cap again. So a stage is never cut
 in the middle; an over-budget task stops at the next seam with ``DeadlineExceeded``.
 
 What *decides* rows are the deterministic caps (IPOPT iterations, A* expansions, IK
@@ -53,6 +55,14 @@ def remaining() -> float | None:
     """Seconds left in the open budget (None: no budget open)."""
     d = getattr(_STATE, "d", None)
     return None if d is None else d[0] - time.monotonic()
+
+
+def total() -> float | None:
+    """The open budget's full length in seconds (None: no budget open): the generator's
+    retries open 1x, 2x, 4x budgets, and IPOPT's wall-time cap follows this length
+    (``backend/nlp.py``), so a retry on a loaded machine is not cut at the first cap again."""
+    d = getattr(_STATE, "d", None)
+    return None if d is None else d[1]
 
 
 def check(stage: str) -> None:

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from planner import budget
 from planner import costs as C
 from planner.config import PlannerConfig
 from planner.robot import kinematics as K
@@ -79,6 +80,19 @@ _BASE_OPTS = {
     "ipopt.warm_start_init_point": "no",
     "error_on_fail": False,
 }
+
+
+def wall_time_cap(max_cpu_time: float) -> float:
+    """IPOPT's wall-time cap for a solve whose CPU-time cap is ``max_cpu_time``: the same,
+    or the open task budget's full length where that is longer (``planner/budget.py``).
+
+    Both caps are safety nets (the iteration cap decides a solve). A fixed wall cap fired
+    again on every retry the generator opened with a larger budget, so on a loaded machine
+    a relaxed candidate ended as ``timeout`` after all of them and rows depended on load;
+    CPU time barely grows under load, wall time does. The budget lengths are few (1x, 2x,
+    4x), so the cached IPOPT instances stay few."""
+    b = budget.total()
+    return float(max_cpu_time) if b is None else max(float(max_cpu_time), float(b))
 
 
 @dataclass(frozen=True)
@@ -274,9 +288,7 @@ class TrajectoryNLP:
             "ipopt.acceptable_iter": int(acceptable_iter),
             "ipopt.acceptable_obj_change_tol": float(obj_change_tol),
             "ipopt.max_cpu_time": float(max_cpu_time),
-            # the same cap on wall time: a safety net on a loaded machine (planner/budget.py);
-            # the iteration cap is what decides a solve
-            "ipopt.max_wall_time": float(max_cpu_time),
+            "ipopt.max_wall_time": wall_time_cap(max_cpu_time),
         })  # fmt: skip
 
     # the unicycle arcs between base knots (rlmm_core.geometry), under the planner's names

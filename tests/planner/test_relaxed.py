@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from datagen.rewards import joint_component
+from planner import budget
 from planner.backend.nlp import Softening
 from planner.config import RELAXATIONS, PlannerConfig, RelaxationMix, RelaxedMode, from_dict
 from planner.errors import PlannerUserError
@@ -110,3 +111,19 @@ def test_the_mix_is_strict_and_checked():
         from_dict(PlannerConfig, {"relaxed": {"obstacle_scale": [0.5, 0.1]}})
     cfg = from_dict(PlannerConfig, {"relaxed": {"mix": {"soft_joints": 0.0}}})
     assert cfg.relaxed.mix.soft_joints == 0.0 and cfg.relaxed.mix.early_stop == 1.0
+
+
+@pytest.mark.slow
+def test_the_ipopt_wall_cap_grows_with_the_retry_budget(planner, proc_scene, wrist_past_limit):
+    """The generator retries a candidate past its budget with 2x and 4x the budget. IPOPT's
+    wall-time cap must follow (its CPU-time cap stays): with a fixed wall cap a loaded
+    machine stopped the same relaxed solve at that cap on every retry, and the candidate
+    ended as ``timeout`` in one run and as a row in another (the Ray-vs-pool flake)."""
+    cpu = planner.cfg.relaxed.max_cpu_time
+    for b in (None, cpu / 4, 4 * cpu):
+        with budget.deadline(b):
+            _relaxed(planner, proc_scene, wrist_past_limit, Softening(hold_base=True))
+    keys = [dict(k) for k in planner.nlp.problem._solvers]
+    relaxed = [k for k in keys if k["ipopt.max_cpu_time"] == repr(float(cpu))]
+    walls = {float(k["ipopt.max_wall_time"]) for k in relaxed}
+    assert walls == {cpu, 4 * cpu}, walls  # no budget or a short one: the CPU cap; a long one: its length
