@@ -44,6 +44,12 @@ class Weights(StrictConfig):
     # on the mean squared arm joint step (rad^2): without it the Gauss-Newton solves fold the
     # arm in and out along the base's turns (arm path 15 rad on the benchmark tasks; 8 here)
     arm_motion: float = 20.0
+    # on the mean squared change of signed curvature between consecutive segments (m^-2,
+    # backend/nlp.py curvature_changes): a curvature jump at a knot is a kink of the base's
+    # corner spheres in the chunk. 10: 7 more high-quality plans of 300 on two task draws
+    # (11 gained, 4 lost), the same IPOPT iterations; 5 and 20 gained fewer or as many
+    # (BENCHMARKS.md, issue 18, eleventh session)
+    curvature_change: float = 10.0
 
     def check(self) -> None:
         self.in_range(*self.__dataclass_fields__, lo=0.0)
@@ -247,6 +253,15 @@ class PlannerConfig(StrictConfig):
     # scaling the linear algebra costs ~25 % less per iteration for the same iterations
     # (BENCHMARKS.md, issue 18)
     mumps_scaling: int = 0
+    # the lattice searches avoid obstacles up to this height (m; expert.taller_floor), not
+    # only up to the floor's body band (0.6 m, the folded arm): the travel poses the start
+    # arm is drawn around reach 0.83-1.04 m (planner.tasks.TRAVEL_POSES), and a base driven
+    # under a 0.75 m table top with that arm left the upper arm in the table, at a stationary
+    # point of the optimizer (the sphere at the top of its arc, the ESDF gradient vertical).
+    # Where the start or the goal's pre-pose is under such a top, the body band's searches
+    # run instead. 0 (or at most the body band): off. 1.05: 5 plans gained and none lost on
+    # three task draws of 150 (BENCHMARKS.md, issue 18, eleventh session)
+    travel_band_m: float = 1.05
     weights: Weights = field(default_factory=Weights)
     converged: SolverOptions = field(default_factory=SolverOptions)
     relaxed: RelaxedMode = field(default_factory=RelaxedMode)
@@ -303,6 +318,7 @@ class PlannerConfig(StrictConfig):
         if not 1 <= lo <= hi:
             raise PlannerUserError(f"planner.relaxed.max_iter_min/max must satisfy 1 <= min <= max, got {lo}, {hi}")
         self.in_range("goal_tolerance_m", "min_duration_s", lo=0.0, lo_open=True)
+        self.in_range("travel_band_m", lo=0.0, hi=3.0)
         self.in_range("self_collision_slack_m", "ik_base_weight", "astar_switch_penalty", "astar_shot_every",
                       "astar_cuspfree_expansions", lo=0.0)
         self.in_range("ik_seeds", "astar_max_expansions", "astar_last_resort_expansions", lo=1)

@@ -107,6 +107,28 @@ def draw_relaxation(r: RelaxedMode, rng: np.random.Generator) -> tuple[int, floa
     return it, scale, soft, info
 
 
+def taller_floor(scene, band_m: float):
+    """The scene's floor plan with its body layer extended up to ``band_m``: cells over
+    which the ESDF's column between the base band and ``band_m`` comes within half a voxel
+    of an obstacle (a table top, a counter). The column's least node value, interpolated
+    at the cell centres; ~10 ms a scene."""
+    from scipy.ndimage import map_coordinates
+
+    from planner.world.floor import FloorGrid
+
+    fl, e = scene.floor, scene.esdf
+    zs = e.node_positions(2)
+    kz = (zs >= fl.base_band_m - e.resolution) & (zs <= band_m + e.resolution)
+    col = e.values[:, :, kz].min(-1) if kz.any() else np.full(e.shape[:2], np.inf)
+    nx, ny = fl.shape
+    cx = (fl.origin[0] + fl.resolution * (np.arange(nx) + 0.5) - e.origin[0]) / e.resolution
+    cy = (fl.origin[1] + fl.resolution * (np.arange(ny) + 0.5) - e.origin[1]) / e.resolution
+    CX, CY = np.meshgrid(cx, cy, indexing="ij")
+    d = map_coordinates(col, [CX.ravel(), CY.ravel()], order=1, mode="nearest").reshape(nx, ny)
+    tall = d < 0.5 * e.resolution
+    return FloorGrid(fl.origin, fl.resolution, fl.known, fl.obstacle, fl.obstacle_body | tall, fl.base_band_m, band_m)
+
+
 class ExpertPlanner:
     def __init__(self, robot: RobotModel, cfg: PlannerConfig | None = None, task_cfg: TaskConfig | None = None) -> None:
         self.robot = robot
@@ -120,7 +142,7 @@ class ExpertPlanner:
         # sample grid, for bases parked where the default box's 3 cm margin leaves no move
         self.footprint_tight = Footprint.for_box(robot.base_length, robot.base_width, margin=CLEARANCE_DEFECT_M, spacing=0.04)
         self._scene_id = None
-        self._field = None
+        self._field = self._search_field = None
         self._world = None
         self._checker = None
 
@@ -129,6 +151,9 @@ class ExpertPlanner:
         if scene.id != self._scene_id:
             self._scene_id = scene.id
             self._field = FloorField.from_floor_grid(scene.floor, FLOOR_BAND)
+            self._search_field = self._field
+            if self.cfg.travel_band_m > scene.floor.body_band_m:
+                self._search_field = FloorField.from_floor_grid(taller_floor(scene, self.cfg.travel_band_m), FLOOR_BAND)
             self._world = scene.collision_world()
             self._checker = Checker(self.robot, self._world)
 
@@ -235,24 +260,11 @@ class ExpertPlanner:
         return self.ik.solve(scene.esdf, self._free_pose, task.target_goal_points, task.target_T, rng, start_xy=task.start_q[:2],
                              exact=self._exact_free)  # fmt: skip
 
-    def front_end(self, scene, task: Task, rng: np.random.Generator, goal_q: np.ndarray | None = None,
-                  arm_blend_start: float = 0.5) -> tuple[np.ndarray | None, float, str, dict]:  # fmt: skip
-        """Initial guess ``[K, 9]`` and duration, or (None, 0, reason, info). ``goal_q``: the
-        goal configuration (default the task's, else a fresh IK); ``arm_blend_start``: the
-        fraction of the drive over which the guess holds the travel arm before blending."""
-        self.set_scene(scene)
-        q_goal = task.goal_q if goal_q is None else goal_q
-        if q_goal is None:
-            ik = self._task_ik(scene, task, rng)
-            if ik.q is None:
-                return None, 0.0, f"ik_{ik.reason}", {}
-            q_goal = ik.q
-            budget.check("ik")
-        # the base path ends on the goal's approach pre-pose, short of the IK's base pose: the
-        # optimizer then finds its own goal configuration. Guesses ending on the IK
-        # configuration (its spheres may press 3 cm into the ESDF) took 4x the iterations
-        _, pre = approach_segment(self._field, self.footprint, np.asarray(q_goal[:3], float))
-        search = partial(hybrid_astar, self._field, start=task.start_q[:3], goal=pre, footprint=self.footprint, kappa_max=self.robot.kappa_max,
+    def _lattice(self, field: FloorField, task: Task, q_goal: np.ndarray):
+        """The front end's lattice searches on ``field``, in turn (the first, the cusp-free
+        retry, the last resorts): the result and its info."""
+        _, pre = approach_segment(field, self.footprint, np.asarray(q_goal[:3], float))
+        search = partial(hybrid_astar, field, start=task.start_q[:3], goal=pre, footprint=self.footprint, kappa_max=self.robot.kappa_max,
                          heuristic_weight=self.cfg.astar_heuristic_weight, shot_every=self.cfg.astar_shot_every,
                          native=None if self.cfg.backend == "auto" else self.cfg.backend == "native")  # fmt: skip
         res = search(max_expansions=self.cfg.astar_max_expansions, switch_penalty=self.cfg.astar_switch_penalty)
@@ -276,6 +288,30 @@ class ExpertPlanner:
             if retry.reason == "ok":
                 info.update(astar_first_reason=info.get("astar_first_reason", res.reason), astar_reason=f"ok_{name}", astar_cusps=retry.cusps)
                 res = retry
+        return res, info
+
+    def front_end(self, scene, task: Task, rng: np.random.Generator, goal_q: np.ndarray | None = None,
+                  arm_blend_start: float = 0.5) -> tuple[np.ndarray | None, float, str, dict]:  # fmt: skip
+        """Initial guess ``[K, 9]`` and duration, or (None, 0, reason, info). ``goal_q``: the
+        goal configuration (default the task's, else a fresh IK); ``arm_blend_start``: the
+        fraction of the drive over which the guess holds the travel arm before blending."""
+        self.set_scene(scene)
+        q_goal = task.goal_q if goal_q is None else goal_q
+        if q_goal is None:
+            ik = self._task_ik(scene, task, rng)
+            if ik.q is None:
+                return None, 0.0, f"ik_{ik.reason}", {}
+            q_goal = ik.q
+            budget.check("ik")
+        # the base path ends on the goal's approach pre-pose, short of the IK's base pose: the
+        # optimizer then finds its own goal configuration. Guesses ending on the IK
+        # configuration (its spheres may press 3 cm into the ESDF) took 4x the iterations
+        res, info = self._lattice(self._search_field, task, q_goal)
+        if self._search_field is not self._field and res.reason in ("start_blocked", "goal_blocked"):
+            # the start or the goal's pre-pose under a table top (the travel band): the body
+            # band's paths, whose arm the optimizer must keep clear
+            res, info = self._lattice(self._field, task, q_goal)
+            info["travel_band"] = "fell_back"
         if res.path is None:
             return None, 0.0, f"astar_{res.reason}", info
         path = res.path.copy()

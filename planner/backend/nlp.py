@@ -82,6 +82,19 @@ _BASE_OPTS = {
 }
 
 
+def curvature_changes(arc, dtheta):
+    """Change of signed curvature between consecutive segments ``[K-2]`` from per-segment
+    signed arc lengths and heading changes ``[K-1]`` (numpy arrays or CasADi row vectors).
+
+    A jump at a knot (an S-bend taken as +kappa then -kappa, a sharp first turn that
+    straightens at once) swings the velocity of the base's corner spheres, which lie near
+    the turn's centre, within one chunk step: the ``non_smooth`` defect of otherwise clean
+    cusp-free plans. The curvature ``dtheta s / (s^2 + SYNC_ARC_M^2)`` is ``dtheta / s`` on
+    moving segments and goes to 0 on a standing base instead of dividing by zero."""
+    kap = dtheta * arc / (arc**2 + SYNC_ARC_M**2)
+    return kap[1:] - kap[:-1]
+
+
 def wall_time_cap(max_cpu_time: float) -> float:
     """IPOPT's wall-time cap for a solve whose CPU-time cap is ``max_cpu_time``: the same,
     or the open task budget's full length where that is longer (``planner/budget.py``).
@@ -219,11 +232,13 @@ class TrajectoryNLP:
         # length (Appendix C), so an arm step on a segment where the base barely moves lands
         # in a single chunk step (labelled non_smooth)
         J_sync = ca.sum2(ca.sum1(dA**2) / (U[0, :] ** 2 + SYNC_ARC_M**2)) / (Kn - 1)
+        # change of signed curvature from one segment to the next (curvature_changes)
+        J_dkap = ca.sumsqr(curvature_changes(U[0, :], U[1, :])) / max(Kn - 2, 1)
         # eq. joint_penalty's V(q) on the arm knots: 0 within the limits, so it only acts where
         # a relaxed solve has its arm bounds widened (joint_slack_rad)
         lo, hi = ca.repmat(ca.DM(robot.arm_lower), 1, Kn - 1), ca.repmat(ca.DM(robot.arm_upper), 1, Kn - 1)
         J_joint = ca.sum1(ca.sum2(C.joint_violation(A, lo, hi))) / ((Kn - 1) * 6)
-        J_q = (scale_curv * (w.arm_per_arc * J_sync + w.curvature * J_curv) + scale_smooth * w.smooth_joint * J_sj + w.regularize * J_reg
+        J_q = (scale_curv * (w.arm_per_arc * J_sync + w.curvature * J_curv + w.curvature_change * J_dkap) + scale_smooth * w.smooth_joint * J_sj + w.regularize * J_reg
                + w.path_length * J_len + w.uniform_speed * J_unif + w.arm_motion * J_arm + w_joint * J_joint)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit

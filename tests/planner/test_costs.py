@@ -75,3 +75,19 @@ def test_sphere_second_difference_sum_matches_array_form():
     rng = np.random.default_rng(1)
     P = rng.normal(size=(7, 5, 3))
     assert C.sphere_second_difference_sum(list(P)) == pytest.approx(C.sphere_second_differences(P).sum())
+
+
+def test_curvature_changes_are_the_jumps_of_signed_curvature_and_vanish_on_a_standing_base():
+    """The back end's curvature-change cost (planner.backend.nlp.curvature_changes): an
+    S-bend at a knot (+1 then -1 per m) is a jump of 2; a reversing segment turning the
+    same way is the opposite curvature (a car backing out of a left turn steers right);
+    a standing base (arc 0) counts as curvature 0, not a division by zero. numpy == CasADi."""
+    from planner.backend.nlp import SYNC_ARC_M, curvature_changes
+
+    arc = np.array([1.0, 1.0, 1.0, -1.0, 0.0, 0.0])
+    dth = np.array([1.0, -1.0, -1.0, -1.0, 0.4, 0.0])
+    f = 1.0 / (1.0 + SYNC_ARC_M**2)  # dtheta s / (s^2 + s0^2) at |s| = 1
+    np.testing.assert_allclose(curvature_changes(arc, dth), [-2 * f, 0.0, 2 * f, -f, 0.0], atol=1e-12)
+    a, t = ca.SX.sym("a", 1, 6), ca.SX.sym("t", 1, 6)
+    fn = ca.Function("dk", [a, t], [curvature_changes(a, t)])
+    np.testing.assert_allclose(np.asarray(fn(arc[None], dth[None])).ravel(), curvature_changes(arc, dth), atol=1e-12)

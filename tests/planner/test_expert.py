@@ -142,15 +142,15 @@ def test_a_spent_budget_or_a_cusp_retries_without_cusps(robot, proc_scene, solve
         return res
 
     monkeypatch.setattr(E, "hybrid_astar", first_fails)
-    p = ExpertPlanner(robot)
-    assert p.cfg.astar_cuspfree_expansions == 20000
+    assert ExpertPlanner(robot).cfg.astar_cuspfree_expansions == 20000
+    p = ExpertPlanner(robot, PlannerConfig(travel_band_m=0.0))  # one floor: the searches in turn are the subject
     guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
     assert reason == "ok" and guess is not None and len(calls) == 2
     assert calls[1]["switch_penalty"] == math.inf and calls[1]["max_expansions"] == 20000
     assert info["astar_reason"] == "ok_cuspfree" and info["astar_cusps"] == 0 and info["astar_cuspfree_reason"] == "ok"
     assert info["astar_first_reason"] == ("ok" if first == "cusp" else first)
     calls.clear()
-    off = ExpertPlanner(robot, PlannerConfig(astar_cuspfree_expansions=0, astar_last_resorts=()))
+    off = ExpertPlanner(robot, PlannerConfig(astar_cuspfree_expansions=0, astar_last_resorts=(), travel_band_m=0.0))
     _, _, _, info = off.front_end(proc_scene, task, np.random.default_rng(task.seed))
     assert len(calls) == 1 and info["astar_reason"] == ("ok" if first == "cusp" else first)
     assert info["astar_cusps"] == (1 if first == "cusp" else 0)
@@ -183,7 +183,7 @@ def test_the_last_resort_searches_run_in_turn_on_the_tight_box(robot, proc_scene
 
     monkeypatch.setattr(E, "hybrid_astar", fails)
     assert ExpertPlanner(robot).cfg.astar_last_resorts == ("tight_cuspfree",)
-    p = ExpertPlanner(robot, PlannerConfig(astar_last_resorts=("tight_cuspfree", "tight")))  # the cusped one after it too
+    p = ExpertPlanner(robot, PlannerConfig(astar_last_resorts=("tight_cuspfree", "tight"), travel_band_m=0.0))  # the cusped one after it too
     assert p.footprint_tight.required < p.footprint.required
     assert p.footprint_tight.required - CLEARANCE_DEFECT_M < p.footprint.required - 0.03  # a finer sample grid too
     guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
@@ -194,7 +194,7 @@ def test_the_last_resort_searches_run_in_turn_on_the_tight_box(robot, proc_scene
     assert info["astar_reason"] == f"ok_{name}" and info["astar_first_reason"] == first
     assert all(c["footprint"] is p.footprint for c in calls[:-1][:2])
     calls.clear()
-    off = ExpertPlanner(robot, PlannerConfig(astar_last_resorts=()))
+    off = ExpertPlanner(robot, PlannerConfig(astar_last_resorts=(), travel_band_m=0.0))
     _, _, reason, info = off.front_end(proc_scene, task, np.random.default_rng(task.seed))
     assert len(calls) == min(n_fail, 2) and info["astar_reason"] == first
     assert reason == ("astar_no_path" if first == "no_path" else "ok")  # the grid fallback's guess
@@ -270,3 +270,39 @@ def test_repair_settings_are_checked_in_one_line():
     for bad in ({"attempts": 6}, {"attempts": -1}, {"time_budget_s": 0}, {"weight_factor": 1.0}):
         with pytest.raises(PlannerUserError, match=r"planner\.repair\."):
             PlannerConfig.from_dict({**PlannerConfig().to_dict(), "repair": bad})
+
+
+def test_the_lattice_searches_the_travel_band_and_falls_back_where_an_end_is_under_a_top(robot, proc_scene, solved, monkeypatch):
+    """With ``travel_band_m`` on (the default) every search runs first on the floor whose body
+    layer reaches the travel arm's height; a start or goal pre-pose blocked there (under a
+    table top) runs the same searches on the body band's floor, and says so in ``info``."""
+    import planner.expert as E
+    from planner.frontend.hybrid_astar import AStarResult
+
+    task, _ = solved[0]
+    real, fields = E.hybrid_astar, []
+
+    def record(field, *a, **k):
+        fields.append(field)
+        return real(field, *a, **k)
+
+    monkeypatch.setattr(E, "hybrid_astar", record)
+    p = ExpertPlanner(robot)
+    p.set_scene(proc_scene)
+    assert p._search_field is not p._field
+    guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
+    assert reason == "ok" and guess is not None and fields[0] is p._search_field
+    if info.get("travel_band") == "fell_back":
+        assert fields[-1] is p._field
+    else:
+        assert all(f is p._search_field for f in fields)
+
+    def blocked_on_the_tall_floor(field, *a, **k):
+        fields.append(field)
+        return AStarResult(None, 0, "goal_blocked") if field is p._search_field else real(field, *a, **k)
+
+    fields.clear()
+    monkeypatch.setattr(E, "hybrid_astar", blocked_on_the_tall_floor)
+    guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
+    assert reason == "ok" and guess is not None and info["travel_band"] == "fell_back"
+    assert fields[0] is p._search_field and fields[-1] is p._field

@@ -246,3 +246,37 @@ def test_converged_plans_keep_the_guess_drive_direction(planner, solved):
         d = TrajectoryNLP.drive_directions(plan.guess[:, :3])
         s = TrajectoryNLP.base_controls(plan.q[:, :3])[:, 0]
         assert (s[d > 0] >= -1e-4).all() and (s[d < 0] <= 1e-4).all()
+
+
+def test_the_travel_band_blocks_the_floor_under_table_tops_for_the_lattice(robot, proc_scene):
+    """The floor's body band (0.6 m) lets a base drive under a 0.72-0.74 m desk or table top;
+    the start arm's travel poses reach above 0.8 m, so the lattice searches a floor whose body
+    layer goes up to ``travel_band_m`` (planner.expert.taller_floor). Under each top (between
+    its legs) the cell is free in the body band and blocked in the travel band; away from
+    every piece of furniture both agree; the default band clears every travel pose."""
+    from planner.config import PlannerConfig
+    from planner.expert import ExpertPlanner, taller_floor
+    from planner.tasks import TRAVEL_POSES
+
+    fl = proc_scene.floor
+    tall = taller_floor(proc_scene, 1.05)
+    tops = [f for f in proc_scene.furniture if fl.body_band_m < f.size[2] < 1.05 and f.category in ("desk", "table")]
+    assert len(tops) >= 2, [f.name for f in proc_scene.furniture]  # the seed-3 scene has a desk and a table
+    for f in tops:
+        c = tuple(fl.world_to_cell(f.center_xy))
+        assert not fl.obstacle_body[c] and tall.obstacle_body[c], f.name
+    assert (tall.obstacle_body >= fl.obstacle_body).all()  # a superset, and the base layer is the same
+    assert (tall.obstacle == fl.obstacle).all()
+    far = fl.clearance("body") > 1.0
+    assert far.any() and not tall.obstacle_body[far].any()
+
+    cfg = PlannerConfig()
+    top = max(float((K.sphere_centers(robot, np.r_[0.0, 0.0, 0.0, q])[:, 2] + robot.spheres.radius).max()) for q in TRAVEL_POSES)
+    assert cfg.travel_band_m >= top, (cfg.travel_band_m, top)
+    pl = ExpertPlanner(robot, cfg)
+    pl.set_scene(proc_scene)
+    for f in tops:
+        assert pl._field.lookup(f.center_xy) > 0 and pl._search_field.lookup(f.center_xy) == 0, f.name
+    off = ExpertPlanner(robot, PlannerConfig.from_dict({"travel_band_m": 0.0}))
+    off.set_scene(proc_scene)
+    assert off._search_field is off._field
