@@ -46,9 +46,9 @@ class Weights(StrictConfig):
     arm_motion: float = 20.0
     # on the mean squared change of signed curvature between consecutive segments (m^-2,
     # backend/nlp.py curvature_changes): a curvature jump at a knot is a kink of the base's
-    # corner spheres in the chunk. 10: 7 more high-quality plans of 300 on two task draws
-    # (11 gained, 4 lost), the same IPOPT iterations; 5 and 20 gained fewer or as many
-    # (BENCHMARKS.md, issue 18, eleventh session)
+    # corner spheres in the chunk. 10: 7 more high-quality plans of 300 on the two task draws
+    # it was chosen on (9 gained, 2 lost; 5: +4, 20: +7 with more iterations), 2 fewer on a
+    # third, held-out draw (BENCHMARKS.md, issue 18, eleventh session)
     curvature_change: float = 10.0
 
     def check(self) -> None:
@@ -253,7 +253,7 @@ class PlannerConfig(StrictConfig):
     # scaling the linear algebra costs ~25 % less per iteration for the same iterations
     # (BENCHMARKS.md, issue 18)
     mumps_scaling: int = 0
-    # the lattice searches avoid obstacles up to this height (m; expert.taller_floor), not
+    # the lattice searches avoid obstacles up to this height (m; world.floor.raise_body_band), not
     # only up to the floor's body band (0.6 m, the folded arm): the travel poses the start
     # arm is drawn around reach 0.83-1.04 m (planner.tasks.TRAVEL_POSES), and a base driven
     # under a 0.75 m table top with that arm left the upper arm in the table, at a stationary

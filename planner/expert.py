@@ -28,6 +28,7 @@ from planner.frontend.reach import ReachMap
 from planner.quality import CLEARANCE_DEFECT_M, Checker, self_collision
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
+from planner.world.floor import raise_body_band
 from planner.tasks import Rejections, Task, TaskConfig, approach_pitch_range, robot_clearance, sample_target_pose, travel_arm
 from rlmm_core.geometry import arc_controls, arc_poses, yaw_matrix
 
@@ -107,28 +108,6 @@ def draw_relaxation(r: RelaxedMode, rng: np.random.Generator) -> tuple[int, floa
     return it, scale, soft, info
 
 
-def taller_floor(scene, band_m: float):
-    """The scene's floor plan with its body layer extended up to ``band_m``: cells over
-    which the ESDF's column between the base band and ``band_m`` comes within half a voxel
-    of an obstacle (a table top, a counter). The column's least node value, interpolated
-    at the cell centres; ~10 ms a scene."""
-    from scipy.ndimage import map_coordinates
-
-    from planner.world.floor import FloorGrid
-
-    fl, e = scene.floor, scene.esdf
-    zs = e.node_positions(2)
-    kz = (zs >= fl.base_band_m - e.resolution) & (zs <= band_m + e.resolution)
-    col = e.values[:, :, kz].min(-1) if kz.any() else np.full(e.shape[:2], np.inf)
-    nx, ny = fl.shape
-    cx = (fl.origin[0] + fl.resolution * (np.arange(nx) + 0.5) - e.origin[0]) / e.resolution
-    cy = (fl.origin[1] + fl.resolution * (np.arange(ny) + 0.5) - e.origin[1]) / e.resolution
-    CX, CY = np.meshgrid(cx, cy, indexing="ij")
-    d = map_coordinates(col, [CX.ravel(), CY.ravel()], order=1, mode="nearest").reshape(nx, ny)
-    tall = d < 0.5 * e.resolution
-    return FloorGrid(fl.origin, fl.resolution, fl.known, fl.obstacle, fl.obstacle_body | tall, fl.base_band_m, band_m)
-
-
 class ExpertPlanner:
     def __init__(self, robot: RobotModel, cfg: PlannerConfig | None = None, task_cfg: TaskConfig | None = None) -> None:
         self.robot = robot
@@ -153,7 +132,7 @@ class ExpertPlanner:
             self._field = FloorField.from_floor_grid(scene.floor, FLOOR_BAND)
             self._search_field = self._field
             if self.cfg.travel_band_m > scene.floor.body_band_m:
-                self._search_field = FloorField.from_floor_grid(taller_floor(scene, self.cfg.travel_band_m), FLOOR_BAND)
+                self._search_field = FloorField.from_floor_grid(raise_body_band(scene.floor, scene.esdf, self.cfg.travel_band_m), FLOOR_BAND)
             self._world = scene.collision_world()
             self._checker = Checker(self.robot, self._world)
 
@@ -310,8 +289,9 @@ class ExpertPlanner:
         if self._search_field is not self._field and res.reason in ("start_blocked", "goal_blocked"):
             # the start or the goal's pre-pose under a table top (the travel band): the body
             # band's paths, whose arm the optimizer must keep clear
+            tall = res.reason
             res, info = self._lattice(self._field, task, q_goal)
-            info["travel_band"] = "fell_back"
+            info.update(travel_band="fell_back", travel_band_reason=tall)
         if res.path is None:
             return None, 0.0, f"astar_{res.reason}", info
         path = res.path.copy()

@@ -150,3 +150,25 @@ class FloorGrid:
     def from_arrays(cls, a: dict) -> "FloorGrid":
         bands = np.asarray(a["bands"], dtype=np.float64)
         return cls(a["origin"], float(a["resolution"]), a["known"], a["obstacle"], a["obstacle_body"], *bands.tolist())
+
+
+def raise_body_band(floor: FloorGrid, esdf, band_m: float) -> FloorGrid:
+    """``floor`` with its body layer extended up to ``band_m``: also every cell over which the
+    ESDF's column between the base band and ``band_m`` comes within half a voxel of an
+    obstacle (a table top, a counter). From the column's least node value, interpolated at
+    the cell centres (~8 ms a scene); ``esdf`` is a ``planner.world.esdf.ESDF``. The
+    planner's lattice searches this floor so that the start arm's travel pose (up to ~1 m)
+    is not driven under a 0.75 m table top (``PlannerConfig.travel_band_m``)."""
+    from scipy.ndimage import map_coordinates
+
+    zs = esdf.node_positions(2)
+    kz = (zs >= floor.base_band_m - esdf.resolution) & (zs <= band_m + esdf.resolution)
+    col = esdf.values[:, :, kz].min(-1) if kz.any() else np.full(esdf.shape[:2], np.inf)
+    nx, ny = floor.shape
+    cx = (floor.origin[0] + floor.resolution * (np.arange(nx) + 0.5) - esdf.origin[0]) / esdf.resolution
+    cy = (floor.origin[1] + floor.resolution * (np.arange(ny) + 0.5) - esdf.origin[1]) / esdf.resolution
+    CX, CY = np.meshgrid(cx, cy, indexing="ij")
+    d = map_coordinates(col, [CX.ravel(), CY.ravel()], order=1, mode="nearest").reshape(nx, ny)
+    tall = d < 0.5 * esdf.resolution
+    return FloorGrid(floor.origin, floor.resolution, floor.known, floor.obstacle, floor.obstacle_body | tall,
+                     floor.base_band_m, max(band_m, floor.body_band_m))

@@ -305,4 +305,5 @@ def test_the_lattice_searches_the_travel_band_and_falls_back_where_an_end_is_und
     monkeypatch.setattr(E, "hybrid_astar", blocked_on_the_tall_floor)
     guess, _, reason, info = p.front_end(proc_scene, task, np.random.default_rng(task.seed))
     assert reason == "ok" and guess is not None and info["travel_band"] == "fell_back"
+    assert info["travel_band_reason"] == "goal_blocked"
     assert fields[0] is p._search_field and fields[-1] is p._field

@@ -251,15 +251,16 @@ def test_converged_plans_keep_the_guess_drive_direction(planner, solved):
 def test_the_travel_band_blocks_the_floor_under_table_tops_for_the_lattice(robot, proc_scene):
     """The floor's body band (0.6 m) lets a base drive under a 0.72-0.74 m desk or table top;
     the start arm's travel poses reach above 0.8 m, so the lattice searches a floor whose body
-    layer goes up to ``travel_band_m`` (planner.expert.taller_floor). Under each top (between
+    layer goes up to ``travel_band_m`` (planner.world.floor.raise_body_band). Under each top (between
     its legs) the cell is free in the body band and blocked in the travel band; away from
     every piece of furniture both agree; the default band clears every travel pose."""
     from planner.config import PlannerConfig
-    from planner.expert import ExpertPlanner, taller_floor
+    from planner.expert import ExpertPlanner
+    from planner.world.floor import raise_body_band
     from planner.tasks import TRAVEL_POSES
 
     fl = proc_scene.floor
-    tall = taller_floor(proc_scene, 1.05)
+    tall = raise_body_band(proc_scene.floor, proc_scene.esdf, 1.05)
     tops = [f for f in proc_scene.furniture if fl.body_band_m < f.size[2] < 1.05 and f.category in ("desk", "table")]
     assert len(tops) >= 2, [f.name for f in proc_scene.furniture]  # the seed-3 scene has a desk and a table
     for f in tops:
