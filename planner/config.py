@@ -156,6 +156,12 @@ class RelaxedMode(StrictConfig):
     curvature_scale: tuple[float, float] = (0.0, 0.1)
     joint_slack_rad: float = 0.5  # the widest excursion a soft_joints solve may reach
     joint_penalty: float = 1.0  # on the mean V(q) (rad^2) over the arm knots
+    # multiplies weights.curvature_change in every relaxed solve. 0: relaxed solves keep
+    # the problem the suboptimal rows were designed on. At 1 (the converged weight) 44 of
+    # 150 relaxed plans passed every check, against 36 at 0: the rl_sub stream lost 7 % of
+    # its yield, and the README's tiny run ended one suboptimal row short (issue 18,
+    # twelfth session)
+    curvature_change_scale: float = 0.0
 
     SECTION = "planner.relaxed"
     ERROR = PlannerUserError
@@ -168,6 +174,7 @@ class RelaxedMode(StrictConfig):
                 raise PlannerUserError(f"planner.relaxed.{k} must be [lo, hi] with 0 <= lo <= hi, got {list(v)}")
         if self.soft_max_iter[0] < 1:
             raise PlannerUserError(f"planner.relaxed.soft_max_iter must be >= 1, got {list(self.soft_max_iter)}")
+        self.in_range("curvature_change_scale", lo=0.0)
         if self.joint_slack_rad < 0 or self.joint_penalty < 0:
             raise PlannerUserError(f"planner.relaxed.joint_slack_rad and joint_penalty must be >= 0, got "
                                    f"{self.joint_slack_rad}, {self.joint_penalty}")  # fmt: skip

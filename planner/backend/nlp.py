@@ -114,7 +114,10 @@ class Softening:
     task). The defaults change nothing: a converged solve is this with every field at rest.
 
     - ``obstacle_scale`` / ``smooth_scale`` / ``curvature_scale``: multipliers of the
-      obstacle + self-collision, smoothness, and curvature + arm-per-arc cost weights;
+      obstacle + self-collision, smoothness, and curvature + arm-per-arc (+ curvature-change)
+      cost weights;
+    - ``curvature_change_scale``: a further multiplier of the curvature-change cost (relaxed
+      solves take ``RelaxedMode.curvature_change_scale``);
     - ``joint_slack_rad`` > 0: the arm's position bounds are widened by this and the
       excursion is priced by ``joint_penalty`` times the mean V(q) of eq. joint_penalty
       (hard bounds become a penalty);
@@ -126,6 +129,7 @@ class Softening:
     obstacle_scale: float = 1.0
     smooth_scale: float = 1.0
     curvature_scale: float = 1.0
+    curvature_change_scale: float = 1.0
     joint_slack_rad: float = 0.0
     joint_penalty: float = 0.0
     free_curvature: bool = False
@@ -193,6 +197,7 @@ class TrajectoryNLP:
         # converged solve passes 0 for the joint penalty (its arm bounds are hard) and 1 else
         w_joint = ca.SX.sym("w_joint")  # weight on the mean V(q) of the arm knots (soft joint bounds)
         scale_curv = ca.SX.sym("scale_curv")  # multiplies the curvature and arm-per-arc costs
+        scale_dkap = ca.SX.sym("scale_dkap")  # multiplies the curvature-change cost on top
         scale_obst = ca.SX.sym("scale_obst")  # multiplies the obstacle and self-collision costs
         scale_smooth = ca.SX.sym("scale_smooth")  # multiplies the smoothness costs
         X = ca.vertcat(B, A)  # 9 x (K-1)
@@ -209,7 +214,7 @@ class TrajectoryNLP:
         Qall = ca.horzcat(Q, 0.5 * (Q[:, :-1] + Q[:, 1:])) if cfg.midpoint_checks else Q
 
         xs = ca.vertcat(ca.reshape(B, -1, 1), ca.reshape(A, -1, 1))
-        p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), w_joint, scale_curv, scale_obst, scale_smooth)
+        p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), w_joint, scale_curv, scale_dkap, scale_obst, scale_smooth)
         self.knots_fn = ca.Function("knots", [xs, p], [Q], ["x", "p"], ["Q"])
         conf_fn = ca.Function("configs", [xs, p], [Qall])
 
@@ -238,7 +243,7 @@ class TrajectoryNLP:
         # a relaxed solve has its arm bounds widened (joint_slack_rad)
         lo, hi = ca.repmat(ca.DM(robot.arm_lower), 1, Kn - 1), ca.repmat(ca.DM(robot.arm_upper), 1, Kn - 1)
         J_joint = ca.sum1(ca.sum2(C.joint_violation(A, lo, hi))) / ((Kn - 1) * 6)
-        J_q = (scale_curv * (w.arm_per_arc * J_sync + w.curvature * J_curv + w.curvature_change * J_dkap) + scale_smooth * w.smooth_joint * J_sj + w.regularize * J_reg
+        J_q = (scale_curv * (w.arm_per_arc * J_sync + w.curvature * J_curv + w.curvature_change * scale_dkap * J_dkap) + scale_smooth * w.smooth_joint * J_sj + w.regularize * J_reg
                + w.path_length * J_len + w.uniform_speed * J_unif + w.arm_motion * J_arm + w_joint * J_joint)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit
@@ -340,11 +345,11 @@ class TrajectoryNLP:
         return np.concatenate([guess[1:, :3].reshape(-1), guess[1:, 3:].reshape(-1)])
 
     def param_vector(self, q0, goal_pts, duration_s: float, guess: np.ndarray, scale_obst=1.0, scale_smooth=1.0,
-                     w_joint=0.0, scale_curv=1.0) -> np.ndarray:  # fmt: skip
+                     w_joint=0.0, scale_curv=1.0, scale_curv_change=1.0) -> np.ndarray:  # fmt: skip
         dt = duration_s / (self.cfg.knots - 1)
         return np.concatenate(
             [np.asarray(q0, float), np.asarray(goal_pts, float).T.reshape(-1, order="F"), [dt], guess[1:].T.reshape(-1, order="F"),
-             [w_joint, scale_curv, scale_obst, scale_smooth]]
+             [w_joint, scale_curv, scale_curv_change, scale_obst, scale_smooth]]
         )  # fmt: skip
 
     def solve(
@@ -377,8 +382,9 @@ class TrajectoryNLP:
         if soft is not None and mode != "relaxed":
             raise ValueError("softened constraints are for relaxed solves only")
         sf = soft or Softening()
-        p = self.param_vector(q0, goal_pts, duration_s, guess, weight_scale * sf.obstacle_scale, weight_scale * sf.smooth_scale,
-                              sf.joint_penalty if sf.joint_slack_rad > 0 else 0.0, sf.curvature_scale)  # fmt: skip
+        p = self.param_vector(q0, goal_pts, duration_s, guess, scale_obst=weight_scale * sf.obstacle_scale,
+                              scale_smooth=weight_scale * sf.smooth_scale, w_joint=sf.joint_penalty if sf.joint_slack_rad > 0 else 0.0,
+                              scale_curv=sf.curvature_scale, scale_curv_change=sf.curvature_change_scale)  # fmt: skip
         x0 = self.guess_to_x(guess)
         lbg, ubg = self.constraint_bounds(guess, keep_direction=not sf.free_drive)
         lbx, ubx = self.lbx, self.ubx

@@ -95,11 +95,12 @@ def test_the_mix_picks_each_relaxation_at_its_weight_and_softens_what_it_names()
     for it, _, soft, info in draws:
         k = info["relaxation"]
         if k == "early_stop":
-            assert r.max_iter_min <= it <= r.max_iter_max and soft == Softening()
+            assert r.max_iter_min <= it <= r.max_iter_max and soft == Softening(curvature_change_scale=r.curvature_change_scale)
         else:
             assert r.soft_max_iter[0] <= it <= r.soft_max_iter[1]
         assert (soft.joint_slack_rad > 0) == (k == "soft_joints") == soft.hold_base
         assert soft.free_curvature == (k == "soft_curvature")
+        assert soft.curvature_change_scale == r.curvature_change_scale == 0.0  # every relaxed solve
 
 
 def test_the_mix_is_strict_and_checked():
@@ -127,3 +128,35 @@ def test_the_ipopt_wall_cap_grows_with_the_retry_budget(planner, proc_scene, wri
     relaxed = [k for k in keys if k["ipopt.max_cpu_time"] == repr(float(cpu))]
     walls = {float(k["ipopt.max_wall_time"]) for k in relaxed}
     assert walls == {cpu, 4 * cpu}, walls  # no budget or a short one: the CPU cap; a long one: its length
+
+
+@pytest.mark.slow
+def test_relaxed_solves_scale_the_curvature_change_cost_by_their_own_factor(planner, proc_scene, wrist_past_limit, monkeypatch):
+    """The curvature-change cost (weights.curvature_change) lifts converged plans but made
+    relaxed ones pass every check more often (fewer suboptimal rows): relaxed solves scale it
+    by RelaxedMode.curvature_change_scale (0), converged ones keep it. The objective's
+    difference between the two scales is exactly that cost on the knots' arcs."""
+    from planner.backend.nlp import curvature_changes
+    from rlmm_core.geometry import arc_poses
+
+    nlp = planner.nlp
+    start, goal_pts, _, guess = wrist_past_limit
+    n1 = nlp.cfg.knots - 1
+    s, dth = np.full(n1, 0.15), 0.12 * (-1.0) ** np.arange(n1)  # arcs that turn left, right, left...
+    knots = guess.copy()
+    for i in range(n1):
+        knots[i + 1, :3] = arc_poses(knots[i, :3], s[i], dth[i])
+    o = nlp.cfg.converged
+    grad = nlp._solver(o.max_iter, o.tol, o.acceptable_tol, o.acceptable_iter, o.max_cpu_time, o.obj_change_tol).get_function("nlp_grad_f")
+    x = nlp.guess_to_x(knots)
+    f = [float(grad(x, nlp.param_vector(start, goal_pts, 4.0, guess, scale_curv_change=c))[0]) for c in (0.0, 1.0)]
+    expected = nlp.cfg.weights.curvature_change * np.sum(curvature_changes(s, dth) ** 2) / (n1 - 1)
+    assert expected > 1.0
+    np.testing.assert_allclose(f[1] - f[0], expected, rtol=1e-6)
+
+    seen = []
+    real = nlp.param_vector
+    monkeypatch.setattr(nlp, "param_vector", lambda *a, **k: seen.append(k["scale_curv_change"]) or real(*a, **k))
+    _relaxed(planner, proc_scene, wrist_past_limit, Softening(hold_base=True, curvature_change_scale=0.0))
+    nlp.solve(proc_scene.esdf, start, goal_pts, guess, 4.0, max_iter=2)
+    assert seen == [0.0, 1.0]

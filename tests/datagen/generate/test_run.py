@@ -182,11 +182,14 @@ def test_ray_executor_same_rows(reference, tmp_path):
 
 @pytest.mark.slow
 def test_real_planner_tiny(tmp_path):
-    """The real planner and labeller on a few tasks of one scene (a smoke test of the wiring)."""
+    """The README's main command (the tiny config, real planner and labeller): every quota
+    filled, one label rule for every row. (A relaxed solve that kept the converged
+    curvature-change cost passed every check on all six rl_sub candidates of proc-2: one
+    suboptimal row short, a warning on the README's first run.)"""
     pytest.importorskip("planner.quality", reason="planner.quality (the labeller) is not there yet")
-    pipe = load_pipeline("tiny").with_overrides(scenes=1, unseen_scenes=1, workers=2)
+    pipe = load_pipeline("tiny").with_overrides(workers=2)
     rep = generate(pipe, tmp_path / "ds", progress=False)
-    assert rep.rows.get("il", 0) > 0, rep.to_dict()
+    assert rep.shortfalls == [] and rep.rows == {"il": 2, "rl": 4, "seen": 2, "unseen": 1}, rep.to_dict()
     from datagen.dataset.layout import read_json
     from datagen.dataset.validate import label_rule_problems
     from planner.quality import LabelParams
