@@ -45,7 +45,6 @@ def main(argv=None) -> int:
     ref = ExpertPlanner(robot)
     os.environ["RLMM_CACHE_DIR"] = tempfile.mkdtemp(prefix="rlmm-opt-")
     native.CFLAGS = tuple(args.level if f == "-O1" else f for f in native.CFLAGS)
-    native._OBJ_FLAGS = tuple(f for f in native.CFLAGS if f != "-shared")
     t0 = time.perf_counter()
     other = ExpertPlanner(robot)
     other.nlp.problem.wait()

@@ -114,8 +114,12 @@ class ExpertPlanner:
         self.robot = robot
         self.cfg = cfg or PlannerConfig()
         self.task_cfg = task_cfg or TaskConfig()
-        self.nlp = TrajectoryNLP(robot, self.cfg)
+        # the IK first: its library is the largest single source (one 5 MB function file), so
+        # its compiler starts first on a fresh machine and the NLP's two sources share the
+        # other CPU (longest job first); built the other way round, the NLP's sources took
+        # both CPUs and the IK compiled alone after them
         self.ik = WholeBodyIK(robot, self.cfg)
+        self.nlp = TrajectoryNLP(robot, self.cfg)
         self.reach = ReachMap.build(robot)
         self.footprint = Footprint.for_box(robot.base_length, robot.base_width)
         # the last-resort search's box: the label's own clearance (planner.quality) on a finer

@@ -14,8 +14,8 @@ Libraries are cached on disk under ``~/.cache/rlmm-datagen/native`` (``RLMM_CACH
 overrides the root), keyed by a hash of their C source and compiler flags, written
 atomically, so parallel workers compile at most once and never load a half-written file.
 
-First run: compiling is most of it (about 90 CPU-seconds for the planner's libraries, one
-5 MB source each for the trajectory NLP, its Hessian and the IK). Every source becomes its
+First run: compiling is most of it (about 150 CPU-seconds for the planner's libraries: the
+IK's 5 MB source, and the trajectory NLP's 2 and 3 MB sources, its functions and its Hessian). Every source becomes its
 own object file, compiled in a background thread (``compile_library_async``) by at most
 one compiler process per CPU of this process, so the libraries of one planner compile
 side by side while Python generates the next one's code; a message at INFO level
@@ -42,7 +42,6 @@ import numpy as np
 # -O1: on the generated sources -O0 compiles 4-8x faster but its code solves 1.7x slower
 # (BENCHMARKS.md, "First run"), which every later plan would pay
 CFLAGS = ("-O1", "-fPIC", "-shared", "-fno-math-errno")  # part of the cache key
-_OBJ_FLAGS = tuple(f for f in CFLAGS if f != "-shared")  # compiling one source to an object
 _LOADED: dict[str, ctypes.CDLL] = {}
 log = logging.getLogger(__name__)
 
@@ -259,12 +258,13 @@ def esdf_source(sizes: dict[str, int]) -> str:
 
 
 # ----------------------------------------------------------------------------- compiling
-def compile_library(sources: list[str | Path], tag: str) -> Path:
-    """Compile C sources (text or paths) into a cached shared library; returns its path."""
-    return compile_library_async(sources, tag).result()
+def compile_library(sources: list[str | Path], tag: str, cflags: tuple[str, ...] = ()) -> Path:
+    """Compile C sources (text or paths) into a cached shared library; returns its path.
+    ``cflags``: compiler options after ``CFLAGS`` (part of the cache key too)."""
+    return compile_library_async(sources, tag, cflags).result()
 
 
-def compile_library_async(sources: list[str | Path], tag: str) -> Future:
+def compile_library_async(sources: list[str | Path], tag: str, cflags: tuple[str, ...] = ()) -> Future:
     """``compile_library`` in the background: a Future of the library's path (already done
     when the library is cached). Raises ``NativeUnavailable`` now when there is no compiler;
     a compiler error is raised by ``Future.result()``."""
@@ -272,8 +272,9 @@ def compile_library_async(sources: list[str | Path], tag: str) -> Future:
     if cc is None:
         raise NativeUnavailable("no C compiler (cc, gcc or clang) on PATH")
     texts = [Path(s).read_text() if isinstance(s, Path) else s for s in sources]
+    flags = (*CFLAGS, *cflags)
     h = hashlib.sha1()
-    for t in (*texts, *CFLAGS):
+    for t in (*texts, *flags):
         h.update(t.encode())
     out = cache_dir() / f"{tag}_{h.hexdigest()[:16]}.so"
     if _intact(out):
@@ -281,10 +282,10 @@ def compile_library_async(sources: list[str | Path], tag: str) -> Future:
         done.set_result(out)
         return done
     out.parent.mkdir(parents=True, exist_ok=True)
-    return _pool("library").submit(_build, cc, texts, out, tag)
+    return _pool("library").submit(_build, cc, texts, out, tag, flags)
 
 
-def _build(cc: str, texts: list[str], out: Path, tag: str) -> Path:
+def _build(cc: str, texts: list[str], out: Path, tag: str, flags: tuple[str, ...] = CFLAGS) -> Path:
     with open(out.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # parallel workers: one compiles, the others wait for it
         if out.exists() and not _intact(out):
@@ -293,7 +294,7 @@ def _build(cc: str, texts: list[str], out: Path, tag: str) -> Path:
             log.warning("compiled planner library %s is corrupt; rebuilding it", out)
             out.unlink()
         if not out.exists():
-            _compile(cc, texts, out, tag)
+            _compile(cc, texts, out, tag, flags)
     return out
 
 
@@ -355,12 +356,12 @@ def _run_cc(args: list[str], tag: str, small: bool = False) -> None:
         raise NativeUnavailable(f"{args[0]} failed on {tag}: {err.strip()[-800:]}")
 
 
-def _compile(cc: str, texts: list[str], out: Path, tag: str) -> None:
+def _compile(cc: str, texts: list[str], out: Path, tag: str, flags: tuple[str, ...] = CFLAGS) -> None:
     size_mb = sum(len(t) for t in texts) / 1e6
     # a few-kB library compiles in a second: only the large ones are worth a word
     level = logging.INFO if size_mb >= 0.1 else logging.DEBUG
     log.log(level, "compiling the planner's %s library to C (%.1f MB of generated C, %d part(s) on %d CPU(s); once "
-            "per code version, about 1.5 CPU-minutes for all the planner's libraries; cached in %s)", tag, size_mb, len(texts), _n_jobs(), out.parent)
+            "per code version, about 2.5 CPU-minutes for all the planner's libraries; cached in %s)", tag, size_mb, len(texts), _n_jobs(), out.parent)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
         objs = []
@@ -371,13 +372,14 @@ def _compile(cc: str, texts: list[str], out: Path, tag: str) -> None:
         # one object per source, side by side (the largest first: it bounds the wall time)
         order = sorted(range(len(objs)), key=lambda i: -len(texts[i]))
         small = [len(t) < 100_000 for t in texts]
-        futs = [_pool("object").submit(_run_cc, [cc, *_OBJ_FLAGS, "-c", objs[i][0], "-o", objs[i][1]], tag, small[i])
+        obj_flags = [f for f in flags if f != "-shared"]  # one source to an object
+        futs = [_pool("object").submit(_run_cc, [cc, *obj_flags, "-c", objs[i][0], "-o", objs[i][1]], tag, small[i])
                 for i in order[1:]]  # fmt: skip
-        _run_cc([cc, *_OBJ_FLAGS, "-c", objs[order[0]][0], "-o", objs[order[0]][1]], tag, small[order[0]])
+        _run_cc([cc, *obj_flags, "-c", objs[order[0]][0], "-o", objs[order[0]][1]], tag, small[order[0]])
         for f in futs:
             f.result()
         lib = Path(tmp) / "lib.so"
-        _run_cc([cc, *CFLAGS, *(o for _, o in objs), "-o", str(lib), "-lm"], tag, small=True)
+        _run_cc([cc, *flags, *(o for _, o in objs), "-o", str(lib), "-lm"], tag, small=True)
         side = Path(tmp) / "lib.sha256"
         side.write_text(_digest(lib) + "\n")
         os.replace(side, out.with_suffix(".sha256"))  # before the library: a reader checks it against this

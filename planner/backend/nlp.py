@@ -53,6 +53,14 @@ from .problem import ESDFProblem
 from .self_collision import SelfCollisionTerms
 
 
+#: compiler options of this library, after native.CFLAGS: GCC's tree full redundancy
+#: elimination spent 47 of the 86 CPU-s that compiling the Gauss-Newton Hessian's source took
+#: (-ftime-report; 127 -> 43 s wall without it, beside another compile), and finds next to
+#: nothing in CasADi's code, whose common subexpressions are already shared: the same plans,
+#: the same solve times (BENCHMARKS.md, issue 18, twelfth session). The IK's library keeps
+#: it: its Newton iterations were 15 % slower without it, for 8 % less compile time
+TRAJ_CFLAGS = ("-fno-tree-fre",)
+
 #: the no-slip equality is on the lateral offset of each segment's chord in units of this
 #: (a normalized violation of 1e-3 is 10 micrometres)
 LATERAL_SCALE_M = 0.01
@@ -162,7 +170,7 @@ class TrajectoryNLP:
         externals = {self.blocks_name: blocks_source(self.blocks_name, robot.spheres.count, self.n_conf, Kn)} if cfg.hessian == "gauss-newton" else {}
         self._bounds()
         self.problem = ESDFProblem(f"traj_k{Kn}", self._make_problem, {self.esdf_name: n_pts}, _BASE_OPTS, cfg.backend,
-                                   externals=externals)  # fmt: skip
+                                   externals=externals, cflags=TRAJ_CFLAGS)  # fmt: skip
 
     @property
     def backend(self) -> str:

@@ -51,14 +51,16 @@ log = logging.getLogger(__name__)
 class ESDFProblem:
     def __init__(self, tag: str, make_problem: Callable[[dict[str, ca.Function]], dict], sizes: dict[str, int],
                  base_opts: dict, backend: str = "auto", native_opts: dict | None = None,
-                 externals: dict[str, str] | None = None, ipopt: bool = True, sources: list[str] | None = None) -> None:  # fmt: skip
+                 externals: dict[str, str] | None = None, ipopt: bool = True, sources: list[str] | None = None,
+                 cflags: tuple[str, ...] = ()) -> None:  # fmt: skip
         """``ipopt=False``: on the compiled back end, generate only ``make_problem``'s
         ``"functions"`` (a caller with a solver of its own; ``solver()`` then fails there).
         ``sources``: further C sources compiled into the problem's library (that solver).
         ``native_opts`` override ``base_opts`` on the compiled back end only (e.g. exact
         Hessians, which the C ESDF provides and the Python callback does not). ``externals``
         are further C functions ``{name: source}`` passed to ``make_problem`` with the ESDF
-        functions, on the compiled back end only (``make_problem`` must do without them)."""
+        functions, on the compiled back end only (``make_problem`` must do without them).
+        ``cflags``: compiler options for this problem's library, after ``native.CFLAGS``."""
         if backend not in BACKENDS:
             raise PlannerUserError(f"planner.backend must be one of {BACKENDS}, got {backend!r}")
         self.tag, self.base_opts = tag, dict(base_opts)
@@ -69,6 +71,7 @@ class ESDFProblem:
         self._functions: dict[str, ca.Function] = {}
         self._compiled: dict[str, native.CompiledFunction] = {}
         self._ipopt = bool(ipopt)
+        self._cflags = tuple(cflags)
         if backend in ("auto", "native"):
             try:
                 self.base_opts.update(native_opts or {})
@@ -116,7 +119,7 @@ class ESDFProblem:
                 srcs.append(Path(tmp, f"{self.tag}_functions.c").read_text())
         # compiled in the background: the next problem's code generation (and the next
         # library's compiler) runs meanwhile; the first solve or bind waits for it
-        self._lib_future = native.compile_library_async([*srcs, *sources, *ext_c], self.tag)
+        self._lib_future = native.compile_library_async([*srcs, *sources, *ext_c], self.tag, self._cflags)
         if hess is not None:
             self.base_opts["ipopt.hessian_approximation"] = "exact"  # reads nlp_hess_l from the library
 

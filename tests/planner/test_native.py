@@ -111,6 +111,24 @@ def test_libraries_are_cached_by_source(tmp_path, monkeypatch):
     assert not list(tmp_path.rglob("*.c"))  # sources live in a temporary directory only
 
 
+def test_a_library_s_own_compiler_options_reach_the_compiler_and_its_cache_key(tmp_path, monkeypatch):
+    """``cflags`` (the trajectory NLP's ``TRAJ_CFLAGS``) come after ``CFLAGS`` on every
+    compiler call of that library, and only there; they are part of the cache key."""
+    from planner.backend.nlp import TRAJ_CFLAGS
+
+    monkeypatch.setenv("RLMM_CACHE_DIR", str(tmp_path))
+    calls = []
+    real = native._cc
+    monkeypatch.setattr(native, "_cc", lambda args: calls.append(args) or real(args))
+    src = native.esdf_source({"esdf_c": 3})
+    a = native.compile_library([src], "t")
+    n = len(calls)
+    b = native.compile_library([src], "t", TRAJ_CFLAGS)
+    assert a != b and a.exists() and b.exists() and n == 2 and len(calls) == 4  # an object and the link, each
+    assert all(not set(TRAJ_CFLAGS) & set(c) for c in calls[:n])
+    assert all(set(TRAJ_CFLAGS) <= set(c) and c.index(TRAJ_CFLAGS[0]) > c.index(native.CFLAGS[0]) for c in calls[n:])
+
+
 def test_sources_compile_to_separate_objects_in_the_background(tmp_path, monkeypatch):
     """Each source is its own object (compiled side by side), linked into one library:
     a function in one source calls one in another; a compiler error comes out of the
