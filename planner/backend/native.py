@@ -15,10 +15,10 @@ overrides the root), keyed by a hash of their C source and compiler flags, writt
 atomically, so parallel workers compile at most once and never load a half-written file.
 
 First run: compiling is most of it (about 150 CPU-seconds for the planner's libraries: the
-IK's 5 MB source, and the trajectory NLP's 2 and 3 MB sources, its functions and its Hessian). Every source becomes its
-own object file, compiled in a background thread (``compile_library_async``) by at most
-one compiler process per CPU of this process, so the libraries of one planner compile
-side by side while Python generates the next one's code; a message at INFO level
+IK's 5 MB source, the trajectory NLP's functions and its Hessian, 2 and 3 MB). Every source
+becomes its own object file, compiled in a background thread (``compile_library_async``)
+by at most one compiler process per CPU of this process, so the libraries of one planner
+compile side by side while Python generates the next one's code; a message at INFO level
 (logger ``planner.backend.native``) says what is being compiled and how long it took.
 """
 
@@ -285,7 +285,7 @@ def compile_library_async(sources: list[str | Path], tag: str, cflags: tuple[str
     return _pool("library").submit(_build, cc, texts, out, tag, flags)
 
 
-def _build(cc: str, texts: list[str], out: Path, tag: str, flags: tuple[str, ...] = CFLAGS) -> Path:
+def _build(cc: str, texts: list[str], out: Path, tag: str, flags: tuple[str, ...]) -> Path:
     with open(out.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # parallel workers: one compiles, the others wait for it
         if out.exists() and not _intact(out):
@@ -356,7 +356,7 @@ def _run_cc(args: list[str], tag: str, small: bool = False) -> None:
         raise NativeUnavailable(f"{args[0]} failed on {tag}: {err.strip()[-800:]}")
 
 
-def _compile(cc: str, texts: list[str], out: Path, tag: str, flags: tuple[str, ...] = CFLAGS) -> None:
+def _compile(cc: str, texts: list[str], out: Path, tag: str, flags: tuple[str, ...]) -> None:
     size_mb = sum(len(t) for t in texts) / 1e6
     # a few-kB library compiles in a second: only the large ones are worth a word
     level = logging.INFO if size_mb >= 0.1 else logging.DEBUG

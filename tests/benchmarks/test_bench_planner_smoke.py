@@ -369,3 +369,22 @@ def test_frontend_breakdown_names_the_last_resorts_after_what_the_first_search_r
                                     rec("ok_tight", "budget_grid_fallback", False), rec("ok_long", "no_path", True)])  # fmt: skip
     assert set(by) == {"last resort: cusp-free on the tight box, after no_path", "last resort: cusp-free on the tight box, after a cusp",
                        "last resort: tight box, may reverse, after budget_grid_fallback", "last resort: long search, may reverse, after no_path"}
+
+
+@pytest.mark.slow
+def test_bench_relaxed_counts_every_relaxed_plan_once(cache_dir, tmp_path, capsys):
+    """benchmarks/bench_relaxed.py: one relaxed plan per task, each counted under one verdict
+    and one relaxation; a bad --planner-option is an argparse error, not a traceback."""
+    import json
+
+    import bench_relaxed
+
+    out = tmp_path / "relaxed.json"
+    assert bench_relaxed.main(["--tasks", "2", "--scenes", "1", "--cache-dir", str(cache_dir), "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["tasks"] == 2 and res["kept"] + res["passes every check"] + res["not meaningful"] == 2
+    assert sum(res["by_relaxation"].values()) == 2
+    assert "2 relaxed plans (seed 0): " in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        bench_relaxed.main(["--planner-option", "relaxed={no_such_key=1}", "--cache-dir", str(cache_dir)])
+    assert e.value.code == 2 and "no_such_key" in capsys.readouterr().err
