@@ -157,10 +157,10 @@ class RelaxedMode(StrictConfig):
     joint_slack_rad: float = 0.5  # the widest excursion a soft_joints solve may reach
     joint_penalty: float = 1.0  # on the mean V(q) (rad^2) over the arm knots
     # multiplies weights.curvature_change in every relaxed solve. 0: relaxed solves keep
-    # the problem the suboptimal rows were designed on. At 1 (the converged weight) 44 of
-    # 150 relaxed plans passed every check, against 36 at 0: the rl_sub stream lost 7 % of
-    # its yield, and the README's tiny run ended one suboptimal row short (issue 18,
-    # twelfth session)
+    # the problem the suboptimal rows were designed on. At 1 (the converged weight) 44 and 39
+    # of 150 relaxed plans passed every check on two task draws, against 36 and 29 at 0: the
+    # rl_sub stream kept 215 rows of 300 against 233, and the README's tiny run ended one
+    # suboptimal row short (benchmarks/bench_relaxed.py; issue 18, twelfth session)
     curvature_change_scale: float = 0.0
 
     SECTION = "planner.relaxed"
