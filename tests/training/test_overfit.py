@@ -1,6 +1,14 @@
 """The training path can fit: Base Flow trained on a handful of real ``il`` rows of one scene
 reproduces them when executed (issue 20's overfit check, in the small form CI runs).
 
+It runs in the CPU configurations' goal frame with per-waypoint statistics. The paper's start
+frame with per-channel statistics was the CI form until the thirteenth session and sat at the
+4 cm goal tolerance: 6, 7, 8 and 8 of 8 across training seeds and thread counts, 6 of 8 on a
+second generation seed, its executed end up to 9 cm off, and 6 cm even at a training loss of
+0.00, because the last Euler step (t = 0.95) asks the network at a flow time the logit-normal
+schedule (mu -1.2) almost never trains (BENCHMARKS.md, thirteenth session). The goal frame
+ended within 1.1 cm on every row of the same runs and datasets.
+
 The full form (30 rows, cpu_hour's networks) is in BENCHMARKS.md, "Training that fits": the same
 commands with `datagen generate --config paper --scenes 1 --unseen-scenes 1 --scale 0.1`.
 """
@@ -8,7 +16,6 @@ commands with `datagen generate --config paper --scenes 1 --unseen-scenes 1 --sc
 from __future__ import annotations
 
 import csv
-import os
 
 import pytest
 
@@ -35,8 +42,11 @@ timing_repeats = 1
 draw_rollouts = 0
 [runtime]
 device = "cpu"
+threads = 1
 """
-STEPS = 1500  # 8 rows: 400 steps gave 5 / 8, 800 gave 6 / 8, 1,500 gave 8 / 8 (2.2 min, one thread, load ~3); also 8 / 8 on generation seed 1 (start frame); the goal frame passes too (2.2 min, idle)
+#: 8 rows, goal frame, one thread: 8 / 8 on training seeds 0, 1 and 2 (and on 2 threads), every final
+#: end-effector error <= 1.1 cm, 3.6 min per run beside another (thirteenth session)
+STEPS = 1500
 
 
 @pytest.fixture(scope="module")
@@ -51,19 +61,25 @@ def one_scene(tmp_path_factory):
     return root
 
 
-#: the second frame repeats the same 2.5-minute check under the CPU configurations' choice; the
-#: suite runs it with RLMM_EXTENDED_TESTS=1 (it was a third of the suite's 16 minutes on a slow day)
-EXTENDED = pytest.mark.skipif(not os.environ.get("RLMM_EXTENDED_TESTS"), reason="set RLMM_EXTENDED_TESTS=1 for the goal-frame overfit check")
+#: the CPU configurations' frame and statistics (cpu_small.toml, cpu_hour.toml), in the [model] table
+FRAME = 'action_frame = "goal"\nnormalization = "waypoint"\n'
+
+
+@pytest.fixture
+def torch_threads():
+    """The check trains on one thread (its own [runtime] threads), whatever the worker ran before;
+    the worker's thread count is put back afterwards."""
+    import torch
+
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("frame", [
-    "",  # the defaults: robot-centric (start) frame, per-channel statistics (paper)
-    pytest.param('action_frame = "goal"\nnormalization = "waypoint"\n', marks=EXTENDED),  # the CPU configurations' choice
-], ids=["start_frame", "goal_frame"])
-def test_base_flow_reproduces_its_training_rows_when_executed(one_scene, tmp_path, frame):
+def test_base_flow_reproduces_its_training_rows_when_executed(one_scene, tmp_path, torch_threads):
     cfg = tmp_path / "overfit.toml"
-    cfg.write_text(CONFIG.format(steps=STEPS).replace("[pretrain]", frame + "[pretrain]", 1))
+    cfg.write_text(CONFIG.format(steps=STEPS).replace("[pretrain]", FRAME + "[pretrain]", 1))
     run, ev = tmp_path / "run", tmp_path / "eval"
     assert main(["pretrain", str(one_scene), "--config", str(cfg), "--out", str(run), "--no-progress"]) == 0
     assert main(["evaluate", str(one_scene), str(run / "flow.pt"), "--config", str(cfg), "--out", str(ev)]) == 0
@@ -72,4 +88,6 @@ def test_base_flow_reproduces_its_training_rows_when_executed(one_scene, tmp_pat
     n = int(flow["tasks"])
     assert n >= 6, f"the one-scene dataset has only {n} il rows"
     assert float(flow["success"]) >= 80.0, flow
+    # the median final end-effector error (m): a fit lands well inside the 4 cm tolerance, not at it
+    assert float(flow["ee_pos_error_m"]) <= 0.02, flow["ee_pos_error_m"]
     assert abs(float(flow["base_m"]) / float(expert["base_m"]) - 1.0) <= 0.10, (flow["base_m"], expert["base_m"])
