@@ -44,9 +44,10 @@ draw_rollouts = 0
 device = "cpu"
 threads = 1
 """
-#: 8 rows, goal frame, one thread: 8 / 8 on training seeds 0, 1 and 2 (and on 2 threads), every final
-#: end-effector error <= 1.1 cm, 3.6 min per run beside another (thirteenth session)
-STEPS = 1500
+#: 8 rows, goal frame, one thread: 8 / 8 on training seeds 0, 1 and 2 and on a second generation seed,
+#: every final end-effector error <= 1.6 cm (median <= 1.0 cm), 2.5 min of training beside another
+#: run; 1,500 steps: <= 1.1 cm, 3.6 min (thirteenth session)
+STEPS = 1000
 
 
 @pytest.fixture(scope="module")
