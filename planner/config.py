@@ -219,6 +219,7 @@ class PlannerConfig(StrictConfig):
     knots: int = 24  # waypoints of the optimized trajectory (first fixed to the start)
     midpoint_checks: bool = True  # ESDF checks between knots so thin obstacles are not skipped
     goal_tolerance_m: float = 0.01  # hard RMS goal-point constraint when converged
+    goal_rotation_tolerance_deg: float = 15.0  # hard bound on the tool's turn from the target (Appendix B allows 20)
     self_collision_slack_m: float = 0.06  # arm-arm spheres may overlap this much (they overshoot the meshes)
     velocity_fraction: float = 0.7  # the duration makes the guess use this fraction of the speed limits
     min_duration_s: float = 3.0
@@ -326,6 +327,7 @@ class PlannerConfig(StrictConfig):
             raise PlannerUserError(f"planner.relaxed.max_iter_min/max must satisfy 1 <= min <= max, got {lo}, {hi}")
         self.in_range("goal_tolerance_m", "min_duration_s", lo=0.0, lo_open=True)
         self.in_range("travel_band_m", lo=0.0, hi=3.0)
+        self.in_range("goal_rotation_tolerance_deg", lo=0.0, hi=180.0, lo_open=True)
         self.in_range("self_collision_slack_m", "ik_base_weight", "astar_switch_penalty", "astar_shot_every",
                       "astar_cuspfree_expansions", lo=0.0)
         self.in_range("ik_seeds", "astar_max_expansions", "astar_last_resort_expansions", lo=1)

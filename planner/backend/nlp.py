@@ -16,8 +16,9 @@ and the IPOPT instances are built once per robot and configuration and reused fo
 scene and task.
 
 Terms (each from ``planner.costs``, the definitions the rewards use):
-- goal: ``d_goal^2`` of the gripper goal spheres at the last knot (cost) and
-  ``d_goal <= goal_tolerance`` (constraint);
+- goal: ``d_goal^2`` of the gripper goal spheres at the last knot (cost),
+  ``d_goal <= goal_tolerance`` and, centroids aligned, the points' RMS error below what a turn
+  of ``goal_rotation_tolerance_deg`` causes (constraints: ``goal_rotation_rms_m``);
 - obstacles: Phi(ESDF(p) - r) summed over the spheres, averaged over the knots and midpoints;
 - self-collision: arm spheres against the base box (exact box distance) and arm-arm sphere
   pairs of links two or more apart;
@@ -35,6 +36,7 @@ joint_penalty's V(q) as a cost, weight 0 in every converged solve).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -88,6 +90,24 @@ _BASE_OPTS = {
     "ipopt.warm_start_init_point": "no",
     "error_on_fail": False,
 }
+
+
+def goal_rotation_rms_m(goal_points_local: np.ndarray, angle_rad: float) -> float:
+    """The least RMS displacement of the goal points, centroids aligned, that a tool rotation by
+    ``angle_rad`` causes (m); a centred RMS below it bounds the rotation below ``angle_rad``.
+
+    For a rotation by phi about a unit axis n the centred points move by an RMS of
+    sqrt(2 (1 - cos phi) (tr M - n^T M n)), M their centred second moment; the least is about
+    M's principal axis, the direction along which the points spread. Why a row of its own: the
+    RMS bound of ``goal_tolerance_m`` (1 cm) admits a 23.6 deg turn of the Z1's tool, over
+    Appendix B's 20 deg (BENCHMARKS.md, issue 18, thirteenth session)."""
+    g = np.asarray(goal_points_local, dtype=np.float64)
+    c = g - g.mean(axis=0)
+    M = c.T @ c / len(c)
+    k = float(np.trace(M) - np.linalg.eigvalsh(M)[-1])
+    if k <= 0.0:
+        raise ValueError("the goal points are collinear: they cannot bound the tool's rotation")
+    return math.sqrt(2.0 * (1.0 - math.cos(angle_rad)) * k)
 
 
 def curvature_changes(arc, dtheta):
@@ -179,8 +199,8 @@ class TrajectoryNLP:
     # ------------------------------------------------------------------ symbolic problem
     def _bounds(self) -> None:
         robot, n1 = self.robot, self.cfg.knots - 1
-        self.lbg = np.concatenate([np.zeros(n1), np.full(n1, -np.inf), np.full(n1, -1.0), np.full(n1, -1.0), np.full(6 * n1, -1.0), [0.0]])
-        self.ubg = np.concatenate([np.zeros(n1), np.full(n1, 1e-8), np.full(n1, 1.0), np.full(n1, 1.0), np.full(6 * n1, 1.0), [1.0]])
+        self.lbg = np.concatenate([np.zeros(n1), np.full(n1, -np.inf), np.full(n1, -1.0), np.full(n1, -1.0), np.full(6 * n1, -1.0), [0.0, 0.0]])
+        self.ubg = np.concatenate([np.zeros(n1), np.full(n1, 1e-8), np.full(n1, 1.0), np.full(n1, 1.0), np.full(6 * n1, 1.0), [1.0, 1.0]])
         self.lbx = np.concatenate([np.full(3 * n1, -1e19), np.tile(robot.arm_lower, n1)])
         self.ubx = np.concatenate([np.full(3 * n1, 1e19), np.tile(robot.arm_upper, n1)])
         self._curv_rows = slice(n1, 2 * n1)  # the turning-radius rows (<= 0) in g
@@ -261,8 +281,12 @@ class TrajectoryNLP:
         dq = dA / (dt * oma)
         _, g_last, _, _ = fk(Q[:, -1])
         d_goal2 = ca.sumsqr(g_last - goal) / G  # goal: d_goal^2 at the last knot (Appendix A)
+        # the tool's turn: the goal points' RMS error with their centroids aligned, against the RMS
+        # that a turn by goal_rotation_tolerance_deg leaves at the least (goal_rotation_rms_m)
+        centred = (g_last - ca.repmat(ca.sum2(g_last) / G, 1, G)) - (goal - ca.repmat(ca.sum2(goal) / G, 1, G))
+        rot_rms = goal_rotation_rms_m(robot.goal_points_local, math.radians(cfg.goal_rotation_tolerance_deg))
         g = ca.vertcat((lat / LATERAL_SCALE_M).T, curv_g.T, (U[0, :] / (dt * v)).T, (U[1, :] / (dt * om)).T, ca.reshape(dq, -1, 1),
-                       d_goal2 / cfg.goal_tolerance_m**2)  # fmt: skip
+                       d_goal2 / cfg.goal_tolerance_m**2, ca.sumsqr(centred) / G / rot_rms**2)  # fmt: skip
         g_fn = ca.Function("g", [xs, p], [g, d_goal2])
 
         # ---- per-configuration SX pieces, mapped

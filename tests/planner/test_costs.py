@@ -91,3 +91,25 @@ def test_curvature_changes_are_the_jumps_of_signed_curvature_and_vanish_on_a_sta
     a, t = ca.SX.sym("a", 1, 6), ca.SX.sym("t", 1, 6)
     fn = ca.Function("dk", [a, t], [curvature_changes(a, t)])
     np.testing.assert_allclose(np.asarray(fn(arc[None], dth[None])).ravel(), curvature_changes(arc, dth), atol=1e-12)
+
+
+def test_goal_rotation_rms_is_the_least_over_rotation_axes(robot):
+    """``goal_rotation_rms_m`` (the back end's goal-rotation row) against a brute-force search:
+    scipy rotations about 4,000 random axes, centroids aligned, the least RMS displacement."""
+    import math
+
+    from scipy.spatial.transform import Rotation
+
+    from planner.backend.nlp import goal_rotation_rms_m
+
+    g = np.asarray(robot.goal_points_local, dtype=np.float64)
+    axes = np.random.default_rng(0).normal(size=(4000, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    for deg in (5.0, 15.0, 20.0, 40.0):
+        R = Rotation.from_rotvec(math.radians(deg) * axes).as_matrix()
+        c = g - g.mean(axis=0)
+        rms = np.sqrt(((np.einsum("aij,pj->api", R, c) - c) ** 2).sum(-1).mean(-1))
+        assert goal_rotation_rms_m(g, math.radians(deg)) == pytest.approx(rms.min(), rel=2e-3), deg
+        assert rms.min() >= goal_rotation_rms_m(g, math.radians(deg)) * (1 - 1e-9)  # a least: no axis beats it
+    with pytest.raises(ValueError, match="collinear"):
+        goal_rotation_rms_m(np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]]), 0.3)

@@ -69,7 +69,7 @@ def test_constraint_hessians_are_exact(converged):
     jac_g = solver.get_function("nlp_jac_g")
     hess = solver.get_function("nlp_hess_l")
     n1 = nlp.cfg.knots - 1
-    rows = {"no-slip": 3, "curvature": n1 + 5, "linear speed": 2 * n1 + 7, "goal": nlp.lbg.size - 1}
+    rows = {"no-slip": 3, "curvature": n1 + 5, "linear speed": 2 * n1 + 7, "goal": nlp.lbg.size - 2, "goal rotation": nlp.lbg.size - 1}
     for name, i in rows.items():
         lam = np.zeros(nlp.lbg.size)
         lam[i] = 1.0
@@ -98,3 +98,30 @@ def test_interpreted_back_end_uses_limited_memory_and_bad_names_are_user_errors(
     assert nlp.problem.base_opts["ipopt.hessian_approximation"] == "limited-memory"
     with pytest.raises(PlannerUserError, match="hessian"):
         PlannerConfig(hessian="bfgs")
+
+
+@pytest.mark.slow
+def test_the_goal_rotation_row_is_the_turn_against_its_tolerance(converged, solved, robot):
+    """The last constraint row bounds the tool's turn: for targets turned about the goal points'
+    principal axis through their centroid (the axis that moves them least), the row is
+    (1 - cos phi) / (1 - cos tol), so it is <= 1 exactly when phi <= goal_rotation_tolerance_deg."""
+    import math
+
+    from planner.robot import kinematics as K
+
+    nlp, solver, x, _ = converged
+    task, plan = next((t, p) for t, p in solved if p.success)  # the plan ``converged`` holds
+    P = K.goal_points(robot, plan.q[-1][None])[0]  # [G, 3] where the plan's tool ends
+    c = P.mean(axis=0)
+    M = (P - c).T @ (P - c) / len(P)
+    n = np.linalg.eigh(M)[1][:, -1]
+    tol = math.radians(nlp.cfg.goal_rotation_tolerance_deg)
+    g_fn = solver.get_function("nlp_g")
+    for deg in (5.0, 14.0, 16.0, 25.0):
+        phi = math.radians(deg)
+        Kx = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
+        R = np.eye(3) + math.sin(phi) * Kx + (1 - math.cos(phi)) * Kx @ Kx  # Rodrigues
+        target = c + (P - c) @ R.T + np.array([0.003, -0.002, 0.001])  # a turn and a small shift
+        p = nlp.param_vector(task.start_q, target, plan.duration_s, plan.guess)
+        row = float(np.asarray(g_fn(x, p)).ravel()[-1])
+        assert row == pytest.approx((1 - math.cos(phi)) / (1 - math.cos(tol)), rel=1e-6), deg
