@@ -46,6 +46,7 @@ import numpy as np
 from planner import budget
 from planner import costs as C
 from planner.config import PlannerConfig
+from planner.errors import PlannerUserError
 from planner.robot import kinematics as K
 from planner.robot.model import RobotModel
 from rlmm_core.geometry import arc_controls, arc_poses
@@ -105,8 +106,9 @@ def goal_rotation_rms_m(goal_points_local: np.ndarray, angle_rad: float) -> floa
     c = g - g.mean(axis=0)
     M = c.T @ c / len(c)
     k = float(np.trace(M) - np.linalg.eigvalsh(M)[-1])
-    if k <= 0.0:
-        raise ValueError("the goal points are collinear: they cannot bound the tool's rotation")
+    if k <= 1e-12:
+        raise PlannerUserError("the robot file's [goal_points] lie on one line, so they cannot bound the tool's "
+                               "rotation (planner.goal_rotation_tolerance_deg); give three or more points off one line")
     return math.sqrt(2.0 * (1.0 - math.cos(angle_rad)) * k)
 
 

@@ -111,5 +111,7 @@ def test_goal_rotation_rms_is_the_least_over_rotation_axes(robot):
         rms = np.sqrt(((np.einsum("aij,pj->api", R, c) - c) ** 2).sum(-1).mean(-1))
         assert goal_rotation_rms_m(g, math.radians(deg)) == pytest.approx(rms.min(), rel=2e-3), deg
         assert rms.min() >= goal_rotation_rms_m(g, math.radians(deg)) * (1 - 1e-9)  # a least: no axis beats it
-    with pytest.raises(ValueError, match="collinear"):
+    from planner.errors import PlannerUserError
+
+    with pytest.raises(PlannerUserError, match="lie on one line"):
         goal_rotation_rms_m(np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]]), 0.3)
