@@ -1,7 +1,7 @@
 """``planner plan``: sample one task in one scene, plan it, label it, draw it.
 
 It plans and labels as ``datagen generate`` does with the same pipeline (``--config``): the
-pipeline's planner, task and scene settings, the repair ladder where ``[planner.repair]`` turns
+pipeline's planner and labeller with its planner, task and scene settings, the repair ladder where ``[planner.repair]`` turns
 it on, and the label of the 50-waypoint chunk as stored, so a row the generator rejected can be
 looked at on its own. The dense path's defects are printed beside it where they differ.
 
@@ -53,8 +53,8 @@ def load_scene(scene_id: str, store: Path | None, scene_cfg=None):
 def run(args) -> int:
     from datagen.generate.config import load_pipeline
     from datagen.generate.rows import make_chunk
-    from planner.expert import ExpertPlanner
-    from planner.quality import Checker, label
+    from datagen.generate.worker import import_path, repair_attempts
+    from planner.quality import Checker
     from planner.render import draw_plan
     from planner.robot import load_robot
     from planner.tasks import Rejections
@@ -64,7 +64,8 @@ def run(args) -> int:
     scene = load_scene(args.scene, args.store, pipe.scene_config())
     robot = load_robot()
     t0 = time.perf_counter()
-    planner = ExpertPlanner(robot, pipe.planner_config(), pipe.task_config())
+    planner = import_path(g.planner)(robot, pipe.planner_config(), pipe.task_config())  # the generator's planner and labeller
+    label = import_path(g.labeller)
     t_build = time.perf_counter() - t0
     rng = np.random.default_rng(args.seed)
     rej = Rejections()
@@ -80,7 +81,7 @@ def run(args) -> int:
         stored = make_chunk(plan, task, g.horizon, g.dense_per_segment, g.min_base_path_m)[1]
         return label(robot, world, stored, task, bool(plan.success), checker=checker)
 
-    kw = {"accept": lambda pl: list(chunk_label(pl).defects)} if planner.cfg.repair.attempts and args.mode == "converged" else {}
+    kw = {"accept": lambda pl: list(chunk_label(pl).defects)} if repair_attempts(planner) and args.mode == "converged" else {}
     plan = planner.plan(scene, task, args.mode, rng, **kw)
     lab = chunk_label(plan)
     dense = label(robot, world, plan.dense(g.dense_per_segment), task, plan.success, checker=checker)

@@ -131,6 +131,12 @@ def import_path(spec: str) -> Any:
         raise DatagenError(f"cannot import {spec!r}: {e}") from None
 
 
+def repair_attempts(planner) -> int:
+    """The planner's repair-ladder attempts (``[planner.repair]``), 0 for a planner without one,
+    which is then called without ``accept``."""
+    return int(getattr(getattr(getattr(planner, "cfg", None), "repair", None), "attempts", 0) or 0)
+
+
 def run_candidate(ctx: WorkerContext, unit: Unit, i: int, timings: Counter) -> tuple[dict, dict | None]:
     """(record, row or None) for candidate ``i`` of ``unit``."""
     from planner.tasks import Rejections
@@ -165,9 +171,7 @@ def run_candidate(ctx: WorkerContext, unit: Unit, i: int, timings: Counter) -> t
     def accept(plan) -> list[str]:  # the planner's repair ladder (planner.repair) asks before it re-plans
         return list(chunk_and_label(plan)[2].defects)
 
-    # the ladder is the planner's option ([planner.repair]); a planner without one is called as before
-    repair = getattr(getattr(getattr(ctx.planner, "cfg", None), "repair", None), "attempts", 0)
-    kw = {"accept": accept} if repair and unit.mode == "converged" else {}
+    kw = {"accept": accept} if repair_attempts(ctx.planner) and unit.mode == "converged" else {}
     t0 = time.perf_counter()
     plan = ctx.planner.plan(scene, task, unit.mode, np.random.default_rng(plan_ss), **kw)
     timings["planning"] += time.perf_counter() - t0 - getattr(plan, "check_time_s", 0.0)

@@ -21,9 +21,10 @@ import pytest
 
 from training.cli import main
 
-#: cpu_hour's networks with a lighter first encoder stage (128 tokens), as one TOML table
+#: cpu_hour's networks with a lighter first encoder stage (128 tokens), in the CPU configurations'
+#: frame and statistics (cpu_small.toml, cpu_hour.toml), as one TOML table
 MODEL = dict(stage_points=[128, 32], stage_dims=[32, 64], sampling='"grid"', stage_voxel_m=[0.15, 0.4], knn_k=16,
-             width=64, heads=4, flow_layers=2, critic_layers=1, steer_layers=1)
+             width=64, heads=4, flow_layers=2, critic_layers=1, steer_layers=1, action_frame='"goal"', normalization='"waypoint"')
 CONFIG = "[model]\n" + "\n".join(f"{k} = {v}" for k, v in MODEL.items()) + """
 [pretrain]
 lr = 2e-3
@@ -62,10 +63,6 @@ def one_scene(tmp_path_factory):
     return root
 
 
-#: the CPU configurations' frame and statistics (cpu_small.toml, cpu_hour.toml), in the [model] table
-FRAME = 'action_frame = "goal"\nnormalization = "waypoint"\n'
-
-
 @pytest.fixture
 def torch_threads():
     """The check trains on one thread (its own [runtime] threads), whatever the worker ran before;
@@ -80,7 +77,7 @@ def torch_threads():
 @pytest.mark.slow
 def test_base_flow_reproduces_its_training_rows_when_executed(one_scene, tmp_path, torch_threads):
     cfg = tmp_path / "overfit.toml"
-    cfg.write_text(CONFIG.format(steps=STEPS).replace("[pretrain]", FRAME + "[pretrain]", 1))
+    cfg.write_text(CONFIG.format(steps=STEPS))
     run, ev = tmp_path / "run", tmp_path / "eval"
     assert main(["pretrain", str(one_scene), "--config", str(cfg), "--out", str(run), "--no-progress"]) == 0
     assert main(["evaluate", str(one_scene), str(run / "flow.pt"), "--config", str(cfg), "--out", str(ev)]) == 0
