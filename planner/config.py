@@ -50,6 +50,14 @@ class Weights(StrictConfig):
     # it was chosen on (9 gained, 2 lost; 5: +4, 20: +7 with more iterations), 2 fewer on a
     # third, held-out draw (BENCHMARKS.md, issue 18, eleventh session)
     curvature_change: float = 10.0
+    # on the goal points of the knot(s) before the last off the target's pre-grasp line (m^2,
+    # backend/nlp.py approach_residual; planner.approach_knots): the last segment then moves
+    # the tool along its approach axis instead of sweeping it across a shelf lip. Off: at
+    # 100-500 it removed 4-5 collisions per 150 plans and raised Appendix B success by 3-4
+    # points, but the arm then catches up with the rolling base in the last segment, a kink
+    # in the chunk (non_smooth 6 -> 18): 7-9 fewer high-quality plans of 150 (BENCHMARKS.md,
+    # issue 18, fourteenth session)
+    approach: float = 0.0
 
     def check(self) -> None:
         self.in_range(*self.__dataclass_fields__, lo=0.0)
@@ -217,6 +225,7 @@ class PlannerConfig(StrictConfig):
     ERROR = PlannerUserError
 
     knots: int = 24  # waypoints of the optimized trajectory (first fixed to the start)
+    approach_knots: int = 1  # knots before the last that weights.approach puts on the pre-grasp line
     midpoint_checks: bool = True  # ESDF checks between knots so thin obstacles are not skipped
     goal_tolerance_m: float = 0.01  # hard RMS goal-point constraint when converged
     goal_rotation_tolerance_deg: float = 15.0  # hard bound on the tool's turn from the target (Appendix B allows 20)
@@ -310,6 +319,8 @@ class PlannerConfig(StrictConfig):
     def check(self) -> None:
         if self.knots < 6:
             raise PlannerUserError(f"planner.knots must be >= 6, got {self.knots}")
+        if not 1 <= self.approach_knots <= self.knots - 3:
+            raise PlannerUserError(f"planner.approach_knots must be in [1, knots - 3], got {self.approach_knots}")
         if self.backend not in BACKENDS:
             raise PlannerUserError(f"planner.backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.hessian not in HESSIANS:

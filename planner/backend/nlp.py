@@ -20,6 +20,8 @@ Terms (each from ``planner.costs``, the definitions the rewards use):
   ``d_goal <= goal_tolerance`` and, centroids aligned, the points' RMS error below what a turn
   of ``goal_rotation_tolerance_deg`` causes (constraints: ``goal_rotation_rms_m``);
 - obstacles: Phi(ESDF(p) - r) summed over the spheres, averaged over the knots and midpoints;
+- approach (off by default): the goal points of the knots before the last on the target's
+  pre-grasp line (``approach_residual``);
 - self-collision: arm spheres against the base box (exact box distance) and arm-arm sphere
   pairs of links two or more apart;
 - smoothness: squared second differences of sphere positions and of the configuration;
@@ -110,6 +112,37 @@ def goal_rotation_rms_m(goal_points_local: np.ndarray, angle_rad: float) -> floa
         raise PlannerUserError("the robot file's [goal_points] lie on one line, so they cannot bound the tool's "
                                "rotation (planner.goal_rotation_tolerance_deg); give three or more points off one line")
     return math.sqrt(2.0 * (1.0 - math.cos(angle_rad)) * k)
+
+
+def approach_axis_weights(goal_points_local: np.ndarray) -> np.ndarray:
+    """Weights ``c`` [G] with ``points @ c`` = the tool's x axis (its approach, ``planner.tasks``)
+    for any rigid placement ``points`` [3, G] of the goal points: ``sum c = 0`` removes the
+    translation and ``local^T c = e_x`` picks the axis (least-norm solution)."""
+    g = np.asarray(goal_points_local, dtype=np.float64)
+    A = np.vstack([g.T, np.ones(len(g))])
+    b = np.array([1.0, 0.0, 0.0, 0.0])
+    c = np.linalg.lstsq(A, b, rcond=None)[0]
+    if np.abs(A @ c - b).max() > 1e-9:
+        raise PlannerUserError("the robot file's [goal_points] do not spread along the tool's x axis, so they cannot "
+                               "give the approach direction (planner.weights.approach); set that weight to 0")
+    return c
+
+
+def approach_residual(points, goal, axis_weights):
+    """How far the goal points ``points`` [3, G] of the knot before the last are from a
+    *pre-grasp* of ``goal`` [3, G] (m^2): the target's pose moved back along its approach axis
+    by some distance. Three parts: the points' spread around their common offset (a turn
+    away from the target's orientation), the offset's part across the approach axis, and
+    any part of it ahead of the target. Why: a last segment that ends on the target from
+    its pre-grasp moves the tool along its own axis, into the opening it reaches through,
+    instead of sweeping across the target's edges (CasADi SX or numpy)."""
+    G = goal.shape[1]
+    D = points - goal
+    m = ca.sum2(D) / G
+    a = ca.mtimes(goal, ca.DM(axis_weights))
+    lam = ca.dot(a, m)
+    orient = D - ca.repmat(m, 1, G)
+    return ca.sumsqr(orient) / G + ca.sumsqr(m - lam * a) + ca.fmax(lam, 0) ** 2
 
 
 def curvature_changes(arc, dtheta):
@@ -273,8 +306,14 @@ class TrajectoryNLP:
         # a relaxed solve has its arm bounds widened (joint_slack_rad)
         lo, hi = ca.repmat(ca.DM(robot.arm_lower), 1, Kn - 1), ca.repmat(ca.DM(robot.arm_upper), 1, Kn - 1)
         J_joint = ca.sum1(ca.sum2(C.joint_violation(A, lo, hi))) / ((Kn - 1) * 6)
+        J_app = 0.0
+        if w.approach > 0:  # the knots before the last on the target's pre-grasp line (approach_residual)
+            cw = approach_axis_weights(robot.goal_points_local)
+            for j in range(2, 2 + cfg.approach_knots):
+                _, g_pre, _, _ = fk(Q[:, -j])
+                J_app = J_app + w.approach / cfg.approach_knots * approach_residual(g_pre, goal, cw)
         J_q = (scale_curv * (w.arm_per_arc * J_sync + w.curvature * J_curv + w.curvature_change * scale_dkap * J_dkap) + scale_smooth * w.smooth_joint * J_sj + w.regularize * J_reg
-               + w.path_length * J_len + w.uniform_speed * J_unif + w.arm_motion * J_arm + w_joint * J_joint)  # fmt: skip
+               + w.path_length * J_len + w.uniform_speed * J_unif + w.arm_motion * J_arm + w_joint * J_joint + J_app)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit
         v, om, oma = robot.max_linear_velocity, robot.max_angular_velocity, float(robot.velocity_limit[3])

@@ -38,6 +38,8 @@ def test_plan_mistakes_are_one_line(capsys, tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[planner]\nknots = 3\n")
     assert "knots must be >= 6" in _one_line_error(capsys, ["plan", "--config", str(bad)])
+    bad.write_text("[planner]\napproach_knots = 30\n")
+    assert "approach_knots must be in [1, knots - 3]" in _one_line_error(capsys, ["plan", "--config", str(bad)])
     assert not (tmp_path / "plan.png").exists()
 
 
