@@ -50,14 +50,19 @@ class Weights(StrictConfig):
     # it was chosen on (9 gained, 2 lost; 5: +4, 20: +7 with more iterations), 2 fewer on a
     # third, held-out draw (BENCHMARKS.md, issue 18, eleventh session)
     curvature_change: float = 10.0
-    # on the goal points of the knot(s) before the last off the target's pre-grasp line (m^2,
-    # backend/nlp.py approach_residual; planner.approach_knots): the last segment then moves
-    # the tool along its approach axis instead of sweeping it across a shelf lip. Off: at
-    # 100-500 it removed 4-5 collisions per 150 plans and raised Appendix B success by 3-4
-    # points, but the arm then catches up with the rolling base in the last segment, a kink
-    # in the chunk (non_smooth 6 -> 18): 7-9 fewer high-quality plans of 150 (BENCHMARKS.md,
-    # issue 18, fourteenth session)
-    approach: float = 0.0
+    # on the goal points of the knot(s) before the last (planner.approach_knots), turned away
+    # from the target's orientation (m^2, backend/nlp.py approach_turn): the tool arrives
+    # turned as the target is and no longer swings across a shelf lip on the last segment.
+    # 5000: high quality on three task draws of 150 went 125 -> 127, 126 -> 130 and 122 -> 122
+    # (10 gained, 4 lost; 2000: +3 net), the gains mostly those sweeps; Appendix B success
+    # +1.3 to +2.7 points (BENCHMARKS.md, issue 18, fourteenth session)
+    approach_turn: float = 5000.0
+    # on the same points' common offset off the target's pre-grasp line (m^2, approach_offset).
+    # Off: with approach_turn at the same 100-500 it removed 4-5 collisions per 150 plans and raised
+    # Appendix B success by 3-4 points, but the arm then cancels the base's roll across the
+    # axis in the last segment, a kink in the chunk (non_smooth 6 -> 18): 4-9 fewer
+    # high-quality plans of 150 (BENCHMARKS.md, issue 18, fourteenth session)
+    approach_offset: float = 0.0
 
     def check(self) -> None:
         self.in_range(*self.__dataclass_fields__, lo=0.0)
@@ -170,6 +175,10 @@ class RelaxedMode(StrictConfig):
     # rl_sub stream kept 215 rows of 300 against 233, and the README's tiny run ended one
     # suboptimal row short (benchmarks/bench_relaxed.py; issue 18, twelfth session)
     curvature_change_scale: float = 0.0
+    # multiplies weights.approach_turn / approach_offset in every relaxed solve. 0, for the
+    # same reason: at 1 the README's tiny run ended one suboptimal row short (rl_sub in proc-2,
+    # 0 of 1 after 6 candidates; issue 18, fourteenth session)
+    approach_scale: float = 0.0
 
     SECTION = "planner.relaxed"
     ERROR = PlannerUserError
@@ -182,7 +191,7 @@ class RelaxedMode(StrictConfig):
                 raise PlannerUserError(f"planner.relaxed.{k} must be [lo, hi] with 0 <= lo <= hi, got {list(v)}")
         if self.soft_max_iter[0] < 1:
             raise PlannerUserError(f"planner.relaxed.soft_max_iter must be >= 1, got {list(self.soft_max_iter)}")
-        self.in_range("curvature_change_scale", lo=0.0)
+        self.in_range("curvature_change_scale", "approach_scale", lo=0.0)
         if self.joint_slack_rad < 0 or self.joint_penalty < 0:
             raise PlannerUserError(f"planner.relaxed.joint_slack_rad and joint_penalty must be >= 0, got "
                                    f"{self.joint_slack_rad}, {self.joint_penalty}")  # fmt: skip
@@ -225,7 +234,7 @@ class PlannerConfig(StrictConfig):
     ERROR = PlannerUserError
 
     knots: int = 24  # waypoints of the optimized trajectory (first fixed to the start)
-    approach_knots: int = 1  # knots before the last that weights.approach puts on the pre-grasp line
+    approach_knots: int = 1  # knots before the last that weights.approach_turn / approach_offset act on
     midpoint_checks: bool = True  # ESDF checks between knots so thin obstacles are not skipped
     goal_tolerance_m: float = 0.01  # hard RMS goal-point constraint when converged
     goal_rotation_tolerance_deg: float = 15.0  # hard bound on the tool's turn from the target (Appendix B allows 20)

@@ -103,7 +103,7 @@ def draw_relaxation(r: RelaxedMode, rng: np.random.Generator) -> tuple[int, floa
         soft = Softening(joint_slack_rad=r.joint_slack_rad, joint_penalty=r.joint_penalty, hold_base=True)
     else:
         soft = Softening()
-    soft = replace(soft, curvature_change_scale=r.curvature_change_scale)
+    soft = replace(soft, curvature_change_scale=r.curvature_change_scale, approach_scale=r.approach_scale)
     info = {"relaxation": kind, "relaxed_max_iter": it, "relaxed_weight_scale": scale,
             **{f"relaxed_{k}": v for k, v in asdict(soft).items() if v != getattr(Softening(), k)}}
     return it, scale, soft, info

@@ -20,8 +20,8 @@ Terms (each from ``planner.costs``, the definitions the rewards use):
   ``d_goal <= goal_tolerance`` and, centroids aligned, the points' RMS error below what a turn
   of ``goal_rotation_tolerance_deg`` causes (constraints: ``goal_rotation_rms_m``);
 - obstacles: Phi(ESDF(p) - r) summed over the spheres, averaged over the knots and midpoints;
-- approach (off by default): the goal points of the knots before the last on the target's
-  pre-grasp line (``approach_residual``);
+- approach: the goal points of the knot(s) before the last turned as the target is
+  (``approach_turn``) and (off by default) on its pre-grasp line (``approach_offset``);
 - self-collision: arm spheres against the base box (exact box distance) and arm-arm sphere
   pairs of links two or more apart;
 - smoothness: squared second differences of sphere positions and of the configuration;
@@ -124,25 +124,31 @@ def approach_axis_weights(goal_points_local: np.ndarray) -> np.ndarray:
     c = np.linalg.lstsq(A, b, rcond=None)[0]
     if np.abs(A @ c - b).max() > 1e-9:
         raise PlannerUserError("the robot file's [goal_points] do not spread along the tool's x axis, so they cannot "
-                               "give the approach direction (planner.weights.approach); set that weight to 0")
+                               "give the approach direction (planner.weights.approach_offset); set that weight to 0")
     return c
 
 
-def approach_residual(points, goal, axis_weights):
-    """How far the goal points ``points`` [3, G] of the knot before the last are from a
-    *pre-grasp* of ``goal`` [3, G] (m^2): the target's pose moved back along its approach axis
-    by some distance. Three parts: the points' spread around their common offset (a turn
-    away from the target's orientation), the offset's part across the approach axis, and
-    any part of it ahead of the target. Why: a last segment that ends on the target from
-    its pre-grasp moves the tool along its own axis, into the opening it reaches through,
-    instead of sweeping across the target's edges (CasADi SX or numpy)."""
+def approach_turn(points, goal):
+    """The tool's turn away from the target's orientation at the goal points ``points`` [3, G]
+    of a knot before the last: the mean squared spread of their offsets from ``goal`` [3, G]
+    about the common offset (m^2; 0 for any translation of the target). Why: a tool that
+    arrives already turned to the target's orientation does not swing across the target's
+    edges (a shelf lip) on the last segment (CasADi SX or DM)."""
     G = goal.shape[1]
     D = points - goal
-    m = ca.sum2(D) / G
+    return ca.sumsqr(D - ca.repmat(ca.sum2(D) / G, 1, G)) / G
+
+
+def approach_offset(points, goal, axis_weights):
+    """How far the common offset of ``points`` from ``goal`` (both [3, G]) is from the
+    target's *pre-grasp line*, the target moved back along its approach axis (m^2): the
+    offset's part across the axis, and any part of it ahead of the target. With
+    ``approach_turn`` it is zero exactly on a pre-grasp of the target."""
+    G = goal.shape[1]
+    m = ca.sum2(points - goal) / G
     a = ca.mtimes(goal, ca.DM(axis_weights))
     lam = ca.dot(a, m)
-    orient = D - ca.repmat(m, 1, G)
-    return ca.sumsqr(orient) / G + ca.sumsqr(m - lam * a) + ca.fmax(lam, 0) ** 2
+    return ca.sumsqr(m - lam * a) + ca.fmax(lam, 0) ** 2
 
 
 def curvature_changes(arc, dtheta):
@@ -181,6 +187,8 @@ class Softening:
       cost weights;
     - ``curvature_change_scale``: a further multiplier of the curvature-change cost (relaxed
       solves take ``RelaxedMode.curvature_change_scale``);
+    - ``approach_scale``: a multiplier of the approach costs (relaxed solves take
+      ``RelaxedMode.approach_scale``);
     - ``joint_slack_rad`` > 0: the arm's position bounds are widened by this and the
       excursion is priced by ``joint_penalty`` times the mean V(q) of eq. joint_penalty
       (hard bounds become a penalty);
@@ -193,6 +201,7 @@ class Softening:
     smooth_scale: float = 1.0
     curvature_scale: float = 1.0
     curvature_change_scale: float = 1.0
+    approach_scale: float = 1.0
     joint_slack_rad: float = 0.0
     joint_penalty: float = 0.0
     free_curvature: bool = False
@@ -261,6 +270,7 @@ class TrajectoryNLP:
         w_joint = ca.SX.sym("w_joint")  # weight on the mean V(q) of the arm knots (soft joint bounds)
         scale_curv = ca.SX.sym("scale_curv")  # multiplies the curvature and arm-per-arc costs
         scale_dkap = ca.SX.sym("scale_dkap")  # multiplies the curvature-change cost on top
+        scale_app = ca.SX.sym("scale_app")  # multiplies the approach costs
         scale_obst = ca.SX.sym("scale_obst")  # multiplies the obstacle and self-collision costs
         scale_smooth = ca.SX.sym("scale_smooth")  # multiplies the smoothness costs
         X = ca.vertcat(B, A)  # 9 x (K-1)
@@ -277,7 +287,8 @@ class TrajectoryNLP:
         Qall = ca.horzcat(Q, 0.5 * (Q[:, :-1] + Q[:, 1:])) if cfg.midpoint_checks else Q
 
         xs = ca.vertcat(ca.reshape(B, -1, 1), ca.reshape(A, -1, 1))
-        p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), w_joint, scale_curv, scale_dkap, scale_obst, scale_smooth)
+        p = ca.vertcat(q0, ca.reshape(goal, -1, 1), dt, ca.reshape(guess, -1, 1), w_joint, scale_curv, scale_dkap, scale_app, scale_obst,
+                       scale_smooth)  # fmt: skip
         self.knots_fn = ca.Function("knots", [xs, p], [Q], ["x", "p"], ["Q"])
         conf_fn = ca.Function("configs", [xs, p], [Qall])
 
@@ -307,13 +318,15 @@ class TrajectoryNLP:
         lo, hi = ca.repmat(ca.DM(robot.arm_lower), 1, Kn - 1), ca.repmat(ca.DM(robot.arm_upper), 1, Kn - 1)
         J_joint = ca.sum1(ca.sum2(C.joint_violation(A, lo, hi))) / ((Kn - 1) * 6)
         J_app = 0.0
-        if w.approach > 0:  # the knots before the last on the target's pre-grasp line (approach_residual)
-            cw = approach_axis_weights(robot.goal_points_local)
+        if w.approach_turn > 0 or w.approach_offset > 0:  # the knots before the last: approach_turn, approach_offset
+            cw = approach_axis_weights(robot.goal_points_local) if w.approach_offset > 0 else None
             for j in range(2, 2 + cfg.approach_knots):
                 _, g_pre, _, _ = fk(Q[:, -j])
-                J_app = J_app + w.approach / cfg.approach_knots * approach_residual(g_pre, goal, cw)
+                J_app = J_app + w.approach_turn / cfg.approach_knots * approach_turn(g_pre, goal)
+                if cw is not None:
+                    J_app = J_app + w.approach_offset / cfg.approach_knots * approach_offset(g_pre, goal, cw)
         J_q = (scale_curv * (w.arm_per_arc * J_sync + w.curvature * J_curv + w.curvature_change * scale_dkap * J_dkap) + scale_smooth * w.smooth_joint * J_sj + w.regularize * J_reg
-               + w.path_length * J_len + w.uniform_speed * J_unif + w.arm_motion * J_arm + w_joint * J_joint + J_app)  # fmt: skip
+               + w.path_length * J_len + w.uniform_speed * J_unif + w.arm_motion * J_arm + w_joint * J_joint + scale_app * J_app)  # fmt: skip
         q_terms = ca.Function("q_terms", [xs, p], [J_q])
         # every constraint is normalized so a violation of 1e-3 means 0.1 % of its limit
         v, om, oma = robot.max_linear_velocity, robot.max_angular_velocity, float(robot.velocity_limit[3])
@@ -418,11 +431,11 @@ class TrajectoryNLP:
         return np.concatenate([guess[1:, :3].reshape(-1), guess[1:, 3:].reshape(-1)])
 
     def param_vector(self, q0, goal_pts, duration_s: float, guess: np.ndarray, scale_obst=1.0, scale_smooth=1.0,
-                     w_joint=0.0, scale_curv=1.0, scale_curv_change=1.0) -> np.ndarray:  # fmt: skip
+                     w_joint=0.0, scale_curv=1.0, scale_curv_change=1.0, scale_approach=1.0) -> np.ndarray:  # fmt: skip
         dt = duration_s / (self.cfg.knots - 1)
         return np.concatenate(
             [np.asarray(q0, float), np.asarray(goal_pts, float).T.reshape(-1, order="F"), [dt], guess[1:].T.reshape(-1, order="F"),
-             [w_joint, scale_curv, scale_curv_change, scale_obst, scale_smooth]]
+             [w_joint, scale_curv, scale_curv_change, scale_approach, scale_obst, scale_smooth]]
         )  # fmt: skip
 
     def solve(
@@ -457,7 +470,8 @@ class TrajectoryNLP:
         sf = soft or Softening()
         p = self.param_vector(q0, goal_pts, duration_s, guess, scale_obst=weight_scale * sf.obstacle_scale,
                               scale_smooth=weight_scale * sf.smooth_scale, w_joint=sf.joint_penalty if sf.joint_slack_rad > 0 else 0.0,
-                              scale_curv=sf.curvature_scale, scale_curv_change=sf.curvature_change_scale)  # fmt: skip
+                              scale_curv=sf.curvature_scale, scale_curv_change=sf.curvature_change_scale,
+                              scale_approach=sf.approach_scale)  # fmt: skip
         x0 = self.guess_to_x(guess)
         lbg, ubg = self.constraint_bounds(guess, keep_direction=not sf.free_drive)
         lbx, ubx = self.lbx, self.ubx

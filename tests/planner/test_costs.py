@@ -117,21 +117,25 @@ def test_goal_rotation_rms_is_the_least_over_rotation_axes(robot):
         goal_rotation_rms_m(np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]]), 0.3)
 
 
-def test_approach_residual_vanishes_exactly_on_the_pre_grasp_line(robot):
-    """``approach_residual`` (the back end's pre-grasp term) on goal points placed by scipy
-    rotations: zero for any pose moved back along the tool's x axis, and for a move ahead,
-    across, or a turn, the squared offset or the points' spread it is made of."""
+def test_approach_terms_vanish_exactly_on_the_pre_grasp_line(robot):
+    """``approach_turn`` and ``approach_offset`` (the back end's approach terms) on goal points
+    placed by scipy rotations: both zero for any pose moved back along the tool's x axis; a
+    move ahead or across is the offset's square, a translation is no turn, and a turn is the
+    points' spread about their mean offset."""
     from scipy.spatial.transform import Rotation
 
-    from planner.backend.nlp import approach_axis_weights, approach_residual
+    from planner.backend.nlp import approach_axis_weights, approach_offset, approach_turn
     from planner.errors import PlannerUserError
 
     local = np.asarray(robot.goal_points_local, dtype=np.float64)
     c = approach_axis_weights(local)
     rng = np.random.default_rng(3)
 
-    def res(pts, goal):
-        return float(approach_residual(ca.DM(pts.T), ca.DM(goal.T), c))
+    def turn(pts, goal):
+        return float(approach_turn(ca.DM(pts.T), ca.DM(goal.T)))
+
+    def offset(pts, goal):
+        return float(approach_offset(ca.DM(pts.T), ca.DM(goal.T), c))
 
     for R in Rotation.random(20, random_state=4):
         M, t = R.as_matrix(), rng.uniform(-2, 2, 3)
@@ -139,12 +143,14 @@ def test_approach_residual_vanishes_exactly_on_the_pre_grasp_line(robot):
         a, side = M[:, 0], M[:, 1]
         assert np.allclose(goal.T @ c, a)  # the tool's x axis, from the points alone
         for back in (0.0, 0.05, 0.3):
-            assert res(goal - back * a, goal) < 1e-20
-        assert res(goal + 0.04 * a, goal) == pytest.approx(0.04**2)
-        assert res(goal - 0.1 * a + 0.03 * side, goal) == pytest.approx(0.03**2)
+            assert turn(goal - back * a, goal) < 1e-20 and offset(goal - back * a, goal) < 1e-20
+        assert offset(goal + 0.04 * a, goal) == pytest.approx(0.04**2)
+        assert offset(goal - 0.1 * a + 0.03 * side, goal) == pytest.approx(0.03**2)
+        assert turn(goal + rng.normal(size=3), goal) < 1e-20
         turned = local @ (M @ Rotation.from_rotvec([0.0, 0.0, 0.3]).as_matrix()).T + t
         D = turned - goal
-        assert res(turned, goal) == pytest.approx(((D - D.mean(0)) ** 2).sum(1).mean() + float(
-            np.sum((D.mean(0) - (D.mean(0) @ a) * a) ** 2) + max(D.mean(0) @ a, 0.0) ** 2))
+        m = D.mean(0)
+        assert turn(turned, goal) == pytest.approx(((D - m) ** 2).sum(1).mean())
+        assert offset(turned, goal) == pytest.approx(float(np.sum((m - (m @ a) * a) ** 2) + max(m @ a, 0.0) ** 2))
     with pytest.raises(PlannerUserError, match="tool's x axis"):
         approach_axis_weights(np.array([[0.0, 0, 0], [0.0, 0.1, 0], [0.0, 0, 0.1]]))

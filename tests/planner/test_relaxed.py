@@ -1,6 +1,7 @@
 """Relaxed convergence: each relaxation softens what it says, and soft joint bounds let a
 target that lies past a joint limit pull the arm there (the ``joint_limit`` defect)."""
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -95,12 +96,14 @@ def test_the_mix_picks_each_relaxation_at_its_weight_and_softens_what_it_names()
     for it, _, soft, info in draws:
         k = info["relaxation"]
         if k == "early_stop":
-            assert r.max_iter_min <= it <= r.max_iter_max and soft == Softening(curvature_change_scale=r.curvature_change_scale)
+            assert r.max_iter_min <= it <= r.max_iter_max and soft == Softening(curvature_change_scale=r.curvature_change_scale,
+                                                                                  approach_scale=r.approach_scale)  # fmt: skip
         else:
             assert r.soft_max_iter[0] <= it <= r.soft_max_iter[1]
         assert (soft.joint_slack_rad > 0) == (k == "soft_joints") == soft.hold_base
         assert soft.free_curvature == (k == "soft_curvature")
         assert soft.curvature_change_scale == r.curvature_change_scale == 0.0  # every relaxed solve
+        assert soft.approach_scale == r.approach_scale == 0.0
 
 
 def test_the_mix_is_strict_and_checked():
@@ -160,3 +163,23 @@ def test_relaxed_solves_scale_the_curvature_change_cost_by_their_own_factor(plan
     _relaxed(planner, proc_scene, wrist_past_limit, Softening(hold_base=True, curvature_change_scale=0.0))
     nlp.solve(proc_scene.esdf, start, goal_pts, guess, 4.0, max_iter=2)
     assert seen == [0.0, 1.0]
+
+
+@pytest.mark.slow
+def test_relaxed_solves_scale_the_approach_cost_by_their_own_factor(planner, wrist_past_limit):
+    """The approach cost (weights.approach_turn) lifts converged plans but, like the
+    curvature-change cost, would leave fewer suboptimal rows: relaxed solves scale it by
+    RelaxedMode.approach_scale (0). The objective's difference between the two scales is
+    exactly that cost at the knot before the last, whose tool is turned away from the target."""
+    from planner.backend.nlp import approach_turn
+
+    nlp = planner.nlp
+    start, goal_pts, _, guess = wrist_past_limit
+    o = nlp.cfg.converged
+    grad = nlp._solver(o.max_iter, o.tol, o.acceptable_tol, o.acceptable_iter, o.max_cpu_time, o.obj_change_tol).get_function("nlp_grad_f")
+    x = nlp.guess_to_x(guess)
+    f = [float(grad(x, nlp.param_vector(start, goal_pts, 4.0, guess, scale_approach=c))[0]) for c in (0.0, 1.0)]
+    pre = K.goal_points(planner.robot, guess[-2])  # [G, 3]
+    expected = nlp.cfg.weights.approach_turn * float(approach_turn(ca.DM(pre.T), ca.DM(np.asarray(goal_pts, float).T)))
+    assert nlp.cfg.approach_knots == 1 and expected > 1e-3
+    np.testing.assert_allclose(f[1] - f[0], expected, rtol=1e-6)
