@@ -11,7 +11,7 @@ from planner.backend.nlp import Softening
 from planner.config import RELAXATIONS, PlannerConfig, RelaxationMix, RelaxedMode, from_dict
 from planner.errors import PlannerUserError
 from planner.expert import draw_relaxation
-from planner.quality import evaluate_trajectory
+from planner.quality import JOINT_TOL_RAD, evaluate_trajectory
 from planner.robot import kinematics as K
 
 
@@ -72,10 +72,12 @@ def test_soft_joint_bounds_let_a_target_past_the_limit_pull_the_joint_there(plan
 def test_hard_bounds_keep_the_same_solve_within_the_limits(planner, proc_scene, robot, wrist_past_limit):
     start, goal_pts, target_T, _ = wrist_past_limit
     sol = _relaxed(planner, proc_scene, wrist_past_limit, Softening(hold_base=True))
-    assert np.all(sol.q[:, 3:] <= robot.arm_upper + 1e-9) and np.all(sol.q[:, 3:] >= robot.arm_lower - 1e-9)
+    # an active bound may sit IPOPT's bound relaxation past the limit (bound_relax_factor,
+    # 1e-8 of the bound: 2.8e-8 rad on the wrist roll), within the label's JOINT_TOL_RAD
+    assert np.all(sol.q[:, 3:] <= robot.arm_upper + JOINT_TOL_RAD) and np.all(sol.q[:, 3:] >= robot.arm_lower - JOINT_TOL_RAD)
     m = evaluate_trajectory(robot, proc_scene.collision_world(), sol.q, goal_pts, target_T)
     assert "joint_limit" not in m.defects
-    assert joint_component(robot, sol.q) == 0.0
+    assert joint_component(robot, sol.q) == pytest.approx(0.0, abs=JOINT_TOL_RAD**2)
 
 
 @pytest.mark.slow
