@@ -335,12 +335,12 @@ class TrajectoryNLP:
         dq = dA / (dt * oma)
         _, g_last, _, _ = fk(Q[:, -1])
         d_goal2 = ca.sumsqr(g_last - goal) / G  # goal: d_goal^2 at the last knot (Appendix A)
-        # the tool's turn: the goal points' RMS error with their centroids aligned, against the RMS
-        # that a turn by goal_rotation_tolerance_deg leaves at the least (goal_rotation_rms_m)
-        centred = (g_last - ca.repmat(ca.sum2(g_last) / G, 1, G)) - (goal - ca.repmat(ca.sum2(goal) / G, 1, G))
+        # the tool's turn: the goal points' mean squared error with their centroids aligned (the
+        # approach cost's approach_turn, here at the last knot), against the RMS that a turn by
+        # goal_rotation_tolerance_deg leaves at the least (goal_rotation_rms_m)
         rot_rms = goal_rotation_rms_m(robot.goal_points_local, math.radians(cfg.goal_rotation_tolerance_deg))
         g = ca.vertcat((lat / LATERAL_SCALE_M).T, curv_g.T, (U[0, :] / (dt * v)).T, (U[1, :] / (dt * om)).T, ca.reshape(dq, -1, 1),
-                       d_goal2 / cfg.goal_tolerance_m**2, ca.sumsqr(centred) / G / rot_rms**2)  # fmt: skip
+                       d_goal2 / cfg.goal_tolerance_m**2, approach_turn(g_last, goal) / rot_rms**2)  # fmt: skip
         g_fn = ca.Function("g", [xs, p], [g, d_goal2])
 
         # ---- per-configuration SX pieces, mapped
