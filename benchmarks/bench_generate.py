@@ -69,7 +69,8 @@ def main(argv=None) -> int:
            "candidates": rep.candidates, "high_quality_rate": round(rep.high / max(rep.converged, 1), 3),
            "stage_s": {k: round(v, 2) for k, v in rep.stage_s.items()},
            "stage_share": {k: round(v, 3) for k, v in rep.stage_shares().items()},
-           "scene_s_each": round(scene_s, 2), "status": rep.status, "shortfalls": rep.shortfalls,
+           "scene_s_each": round(scene_s, 2), "status": rep.status,
+           "streams": {k: {kk: round(vv, 1) for kk, vv in v.items()} for k, v in rep.streams.items()}, "shortfalls": rep.shortfalls,
            "paper_scale_estimate_h": round(paper_h, 2),
            # load-insensitive-ish figure for a shared machine: stage seconds per stored row
            "stage_s_per_trajectory": round(sum(rep.stage_s.values()) / max(n, 1), 4),

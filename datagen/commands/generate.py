@@ -67,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
           f"({rep.trajectories_per_hour:,.0f} trajectories/h, {rep.workers} workers); {rep.candidates} candidates, "
           f"high-quality rate {rep.high / max(rep.converged, 1):.0%}; units run {rep.units_run}, reused {rep.units_reused}")
     print("stage shares: " + ", ".join(f"{k} {v:.0%}" for k, v in rep.stage_shares().items()))
+    if rep.streams:  # where the candidates went: qualifying ones beyond a quota were computed for nothing
+        print("candidates per stream (qualifying, worker CPU-s): " + ", ".join(
+            f"{k} {int(v['candidates'])} ({int(v['qualifying'])}, {v['cpu_s']:.0f} s)" for k, v in rep.streams.items()))
     if rep.status:
         print("planner status: " + ", ".join(f"{k} {v}" for k, v in sorted(rep.status.items())))
     if rep.timeouts or rep.worker_hangs or rep.units_rerun:

@@ -55,6 +55,9 @@ class RunReport:
     converged: int = 0
     high: int = 0
     status: dict[str, int] = field(default_factory=dict)
+    # per stream: candidates run, how many qualified (before the quota's cut) and the worker
+    # CPU-seconds they took, so a run says which stream its time went to
+    streams: dict[str, dict[str, float]] = field(default_factory=dict)
     units_run: int = 0
     units_skipped: int = 0  # planned ahead, found unnecessary before they ran
     units_reused: int = 0
@@ -263,16 +266,15 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
     bar = _progress(sum(st.quota for st in streams), progress)
     bar.update(_kept(streams))
     ex = make_executor(executor, pipeline, work / SCENES_DIR, work, workers, ray_address)
+    sched = _Scheduler(pending, by_key, report, pipeline.generate.expected_yield)
     t_start, cands = time.perf_counter(), 0
     try:
-        while pending or ex.in_flight():
-            while pending and ex.in_flight() < ex.capacity:
-                unit = pending.pop(0)
-                if by_key[(unit.stream, unit.scene.scene_id)].covered_before(unit.batch):
-                    report.units_skipped += 1  # planned ahead, no longer needed
-                    continue
+        while sched.waiting() or ex.in_flight():
+            while ex.in_flight() < ex.capacity and (unit := sched.next_unit()) is not None:
                 ex.submit(unit)
+                sched.running(unit)
             for unit, res in ex.completed():
+                sched.finished(unit)
                 t0 = time.perf_counter()
                 with atomic_path(_unit_path(work, unit.uid)) as tmp:
                     tmp.write_bytes(res["data"])
@@ -289,6 +291,10 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
                 cands += s["candidates"]
                 for k, v in s["status"].items():
                     report.status[k] = report.status.get(k, 0) + v
+                per = report.streams.setdefault(unit.stream, {"candidates": 0, "qualifying": 0, "cpu_s": 0.0})
+                per["candidates"] += s["candidates"]
+                per["qualifying"] += s["kept"]
+                per["cpu_s"] += sum(s["timings"].values())
                 st = by_key[(unit.stream, unit.scene.scene_id)]
                 before = _kept(streams)
                 st.done[unit.batch] = list(read_unit_meta(_unit_path(work, unit.uid))["kept"])
@@ -306,6 +312,64 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
         report.units_rerun += ex.retries.n_breaks
         ex.close()
         bar.close()
+
+
+class _Scheduler:
+    """Which planned unit runs next. A unit whose stream's earlier batches are still running
+    is held back while they would meet the quota at the stream's yield so far: without
+    that, a stream's next batches went out before its running ones reported, and on the
+    paper's scene distribution 40 % of the qualifying candidates computed at ``--scale
+    0.05`` were beyond every quota (BENCHMARKS.md, issue 18, fifteenth session). A held
+    unit runs once nothing else is waiting or its predecessors fall short; which rows a
+    stream keeps never depends on this (``units``: the first ``quota`` in index order)."""
+
+    def __init__(self, pending: list[Unit], by_key: dict, report: RunReport, prior_yield: float) -> None:
+        self.pending, self.held = pending, []
+        self.by_key, self.report, self.prior = by_key, report, prior_yield
+        self.flying: dict[tuple[str, str], set[int]] = {}
+
+    def waiting(self) -> bool:
+        return bool(self.pending or self.held)
+
+    def running(self, unit: Unit) -> None:
+        self.flying.setdefault((unit.stream, unit.scene.scene_id), set()).add(unit.batch)
+
+    def finished(self, unit: Unit) -> None:
+        self.flying.get((unit.stream, unit.scene.scene_id), set()).discard(unit.batch)
+
+    def yield_of(self, stream: str) -> float:
+        """Qualifying per candidate of ``stream`` so far, the configured yield counting as one batch."""
+        s = self.report.streams.get(stream, {})
+        return (s.get("qualifying", 0) + 8 * self.prior) / (s.get("candidates", 0) + 8)
+
+    def _verdict(self, unit: Unit) -> str:
+        st = self.by_key[(unit.stream, unit.scene.scene_id)]
+        if st.covered_before(unit.batch):
+            return "skip"
+        running = self.flying.get((unit.stream, unit.scene.scene_id), set())
+        return "hold" if st.likely_covered_before(unit.batch, running, self.yield_of(unit.stream)) else "run"
+
+    def next_unit(self) -> Unit | None:
+        while self.pending:
+            unit = self.pending.pop(0)
+            v = self._verdict(unit)
+            if v == "run":
+                return self._told(unit)
+            if v == "hold":
+                self.held.append(unit)
+            else:
+                self.report.units_skipped += 1  # planned ahead, no longer needed
+        for k, unit in enumerate(self.held):  # nothing else waits: a held unit whose predecessors fell short
+            v = self._verdict(unit)
+            if v == "skip":
+                self.report.units_skipped += 1
+            if v != "hold":
+                del self.held[k]
+                return self._told(unit) if v == "run" else self.next_unit()
+        return None
+
+    def _told(self, unit: Unit) -> Unit:
+        return self.by_key[(unit.stream, unit.scene.scene_id)].with_need(unit)
 
 
 def _shard_tables(pipeline: Pipeline, streams: list[StreamState], work: Path, split: str):

@@ -19,7 +19,7 @@ executor, the order units finish in, or on a kill and resume.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,6 +47,10 @@ class Unit:
     batch: int
     start: int
     count: int
+    # qualifying candidates the stream still needs when every earlier batch has reported:
+    # the unit stops once it has found them (the rest of the batch could never be
+    # selected); None runs the whole batch
+    need: int | None = None
 
     @property
     def uid(self) -> str:
@@ -119,6 +123,22 @@ class StreamState:
         """Batches before ``b`` already hold ``quota`` qualifying candidates, so no candidate
         of batch ``b`` or later can be selected: a unit planned ahead that need not run."""
         return sum(len(v) for k, v in self.done.items() if k < b) >= self.quota
+
+    def likely_covered_before(self, b: int, running: set[int], yield_est: float) -> bool:
+        """Batches before ``b`` would hold ``quota`` qualifying candidates if the ones still
+        running (``running``) qualify at ``yield_est``: a unit worth holding back until they
+        report. Never decides which rows are kept, only when (or whether) ``b`` runs."""
+        found = sum(len(v) for k, v in self.done.items() if k < b)
+        expect = yield_est * sum(self.unit(k).count for k in running if k < b)
+        return found + expect >= self.quota
+
+    def with_need(self, unit: Unit) -> Unit:
+        """``unit`` told how many qualifying candidates its stream still needs, when every
+        batch before it has reported (else unchanged)."""
+        if any(k not in self.done for k in range(unit.batch)):
+            return unit
+        found = sum(len(self.done[k]) for k in range(unit.batch))
+        return replace(unit, need=max(self.quota - found, 1))
 
     def gaps(self) -> list[Unit]:
         """Batches handed out but not committed: at the start of a resumed run, the units

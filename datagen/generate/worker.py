@@ -250,6 +250,8 @@ def run_unit(pipeline: Pipeline, scene_store: str | None, unit: Unit, skip: tupl
         if row is not None:
             rows.append(row)
             kept.append(i)
+            if unit.need is not None and len(kept) >= unit.need:
+                break  # the stream's quota is met here: later candidates could never be selected
     t0 = time.perf_counter()
     dims = dict(row_schema().default_dims(), H=cfg.horizon)
     table = rows_to_table(rows, dims) if rows else row_schema().arrow_schema(dims).empty_table()

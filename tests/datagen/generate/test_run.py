@@ -237,6 +237,44 @@ def test_units_planned_ahead_are_skipped_once_earlier_batches_cover_the_quota():
     assert st.satisfied and st.selected() == [0, 2, 5]  # batch 2's row is not needed either
 
 
+def test_a_batch_waits_while_its_running_predecessors_would_cover_the_quota():
+    """Batch 1 of stream A would be wasted if batch 0, still running, qualifies at the
+    stream's yield so far: B's unit goes first, A's batch 1 waits, and it runs only when
+    batch 0 reports too few (and is skipped when batch 0 covers the quota)."""
+    from datagen.generate.run import RunReport, _Scheduler
+    from datagen.generate.units import SceneRef, StreamState
+
+    def setup():
+        a = StreamState("il", SceneRef(0, "proc-0", 0, "train"), quota=3, max_candidates=40, batch_size=4)
+        b = StreamState("rl_high", SceneRef(0, "proc-0", 0, "train"), quota=3, max_candidates=40, batch_size=4)
+        a.planned, b.planned = 2, 1
+        rep = RunReport(out="x", streams={"il": {"candidates": 40, "qualifying": 36, "cpu_s": 1.0}})
+        sched = _Scheduler([a.unit(0), a.unit(1), b.unit(0)], {("il", "proc-0"): a, ("rl_high", "proc-0"): b}, rep, 0.6)
+        return a, sched, rep
+
+    for batch0_rows, then in (([0], 1), ([0, 1, 3], None)):
+        a, sched, rep = setup()
+        first = sched.next_unit()
+        assert (first.stream, first.batch) == ("il", 0)
+        sched.running(first)
+        second = sched.next_unit()  # 0.9 x 4 expected from batch 0 >= 3: batch 1 is held
+        assert (second.stream, second.batch) == ("rl_high", 0)
+        assert sched.next_unit() is None and sched.waiting()
+        a.done[0] = batch0_rows
+        sched.finished(first)
+        third = sched.next_unit()
+        assert (third.batch if third else None) == then
+        if third is not None:  # every earlier batch has reported: it stops at the 2 rows still needed
+            assert third.need == 2 and (third.start, third.count) == (4, 4)
+        assert rep.units_skipped == (then is None) and not sched.waiting()
+    # with no yield seen yet the configured one counts: 0.6 x 4 < 3, batch 1 goes at once
+    a, sched, rep = setup()
+    rep.streams.clear()
+    sched.running(sched.next_unit())
+    nxt = sched.next_unit()
+    assert nxt.batch == 1 and nxt.need is None  # batch 0 has not reported: the whole batch runs
+
+
 def test_stream_batches_shrink_to_what_the_quota_needs():
     from datagen.generate.units import stream_batch_size
 
