@@ -275,6 +275,25 @@ def test_a_batch_waits_while_its_running_predecessors_would_cover_the_quota():
     assert nxt.batch == 1 and nxt.need is None  # batch 0 has not reported: the whole batch runs
 
 
+def test_a_unit_told_its_streams_need_stops_at_it_with_the_same_first_rows(tmp_path):
+    """``Unit.need``: the unit stops once it holds that many qualifying candidates, and those
+    are the whole batch's first ones (what the quota rule would have selected)."""
+    from datagen.generate.units import SceneRef, Unit
+    from datagen.generate.worker import run_unit
+
+    pipe = load_pipeline(_pipeline(tmp_path, 1))
+    ref = SceneRef(0, "proc-x", 11, "train")
+    whole = run_unit(pipe, None, Unit("il", ref, 0, 0, 8))
+    (tmp_path / "whole.parquet").write_bytes(whole["data"])
+    kept = pq.read_table(tmp_path / "whole.parquet").column("episode_id").to_pylist()
+    assert len(kept) >= 3, whole["summary"]
+    part = run_unit(pipe, None, Unit("il", ref, 0, 0, 8, need=2))
+    (tmp_path / "part.parquet").write_bytes(part["data"])
+    t = pq.read_table(tmp_path / "part.parquet")
+    assert t.column("episode_id").to_pylist() == kept[:2]
+    assert part["summary"]["kept"] == 2 and part["summary"]["candidates"] < whole["summary"]["candidates"]
+
+
 def test_stream_batches_shrink_to_what_the_quota_needs():
     from datagen.generate.units import stream_batch_size
 
