@@ -7,7 +7,9 @@ A *stream* is the ordered sequence of candidate tasks of one (stream, scene): ca
 
 so a candidate is the same task whoever computes it and whenever. A *work unit* is one
 batch of consecutive candidates ``[b * B, (b + 1) * B)`` of one stream; its outcome is a
-pure function of the configuration and ``(stream, scene, b)``.
+pure function of the configuration and ``(stream, scene, b)``, and of ``need`` when it is
+told to stop at the rows its stream still needs (then its records are a prefix of the
+whole batch's).
 
 The rows a stream contributes are **the first ``quota`` qualifying candidates in index
 order**. Units are planned ahead from an expected yield and more are added while the
