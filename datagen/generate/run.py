@@ -314,6 +314,11 @@ def run_units(pipeline: Pipeline, streams: list[StreamState], work: Path, report
         bar.close()
 
 
+#: candidates the configured ``expected_yield`` counts as, before a stream's own yield is seen
+#: (one ``paper`` batch)
+PRIOR_YIELD_CANDIDATES = 8
+
+
 class _Scheduler:
     """Which planned unit runs next. A unit whose stream's earlier batches are still running
     is held back while they would meet the quota at the stream's yield so far: without
@@ -340,7 +345,8 @@ class _Scheduler:
     def yield_of(self, stream: str) -> float:
         """Qualifying per candidate of ``stream`` so far, the configured yield counting as one batch."""
         s = self.report.streams.get(stream, {})
-        return (s.get("qualifying", 0) + 8 * self.prior) / (s.get("candidates", 0) + 8)
+        w = PRIOR_YIELD_CANDIDATES
+        return (s.get("qualifying", 0) + w * self.prior) / (s.get("candidates", 0) + w)
 
     def _verdict(self, unit: Unit) -> str:
         st = self.by_key[(unit.stream, unit.scene.scene_id)]
@@ -359,13 +365,14 @@ class _Scheduler:
                 self.held.append(unit)
             else:
                 self.report.units_skipped += 1  # planned ahead, no longer needed
-        for k, unit in enumerate(self.held):  # nothing else waits: a held unit whose predecessors fell short
+        for unit in list(self.held):  # nothing else waits: a held unit whose predecessors fell short
             v = self._verdict(unit)
-            if v == "skip":
-                self.report.units_skipped += 1
-            if v != "hold":
-                del self.held[k]
-                return self._told(unit) if v == "run" else self.next_unit()
+            if v == "hold":
+                continue
+            self.held.remove(unit)
+            if v == "run":
+                return self._told(unit)
+            self.report.units_skipped += 1
         return None
 
     def _told(self, unit: Unit) -> Unit:
