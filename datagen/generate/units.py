@@ -124,13 +124,17 @@ class StreamState:
     def covered_before(self, b: int) -> bool:
         """Batches before ``b`` already hold ``quota`` qualifying candidates, so no candidate
         of batch ``b`` or later can be selected: a unit planned ahead that need not run."""
-        return sum(len(v) for k, v in self.done.items() if k < b) >= self.quota
+        return self._found_before(b) >= self.quota
+
+    def _found_before(self, b: int) -> int:
+        """Qualifying candidates in the reported batches before ``b``."""
+        return sum(len(v) for k, v in self.done.items() if k < b)
 
     def likely_covered_before(self, b: int, running: set[int], yield_est: float) -> bool:
         """Batches before ``b`` would hold ``quota`` qualifying candidates if the ones still
         running (``running``) qualify at ``yield_est``: a unit worth holding back until they
         report. Never decides which rows are kept, only when (or whether) ``b`` runs."""
-        found = sum(len(v) for k, v in self.done.items() if k < b)
+        found = self._found_before(b)
         expect = yield_est * sum(self.unit(k).count for k in running if k < b)
         return found + expect >= self.quota
 
@@ -139,8 +143,7 @@ class StreamState:
         batch before it has reported (else unchanged)."""
         if any(k not in self.done for k in range(unit.batch)):
             return unit
-        found = sum(len(self.done[k]) for k in range(unit.batch))
-        return replace(unit, need=max(self.quota - found, 1))
+        return replace(unit, need=max(self.quota - self._found_before(unit.batch), 1))
 
     def gaps(self) -> list[Unit]:
         """Batches handed out but not committed: at the start of a resumed run, the units
