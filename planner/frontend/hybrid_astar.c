@@ -11,6 +11,13 @@
  * samples, node keys with round-half-even, Dubins words and their sampling), so both give
  * the same search; numpy's vectorized sin/cos may differ from libm's in the last bit, which
  * can flip a footprint test that sits exactly on its threshold (tests compare the two).
+ *
+ * One difference in how, not what: a footprint test (every sample at least a threshold from
+ * the nearest obstacle) skips a group of samples whose centre is far enough that the field's
+ * gradient bound clears them all, and stops at the first sample below the threshold; the
+ * Dubins shot tests every 8th pose of its tail first. Each gives the same verdict as testing
+ * every sample of every pose, and the verdicts are all the search uses; it halves the front
+ * end's time on the paper scenes (BENCHMARKS.md, issue 18, sixteenth session).
  */
 #include <math.h>
 #include <stdlib.h>
@@ -18,6 +25,8 @@
 
 #define EXPORT __attribute__((visibility("default")))
 #define TWO_PI (2.0 * M_PI)
+/* the Dubins shot checks every SHOT_STRIDE-th pose of its tail first (same verdict) */
+#define SHOT_STRIDE 8
 
 typedef struct {
   const double* D; /* [nx, ny] C order: distance (m) at cell centres */
@@ -25,10 +34,20 @@ typedef struct {
   double ox, oy, res; /* centre of cell (0, 0), cell size */
 } Field;
 
+#define MAX_CLUSTERS 64
+
 typedef struct {
   const double *o0, *o1; /* [M] footprint samples in the base frame */
   long M;
   double required, reach;
+  /* the samples in clusters (foot_clusters): cluster j holds samples cs0/cs1[cstart[j] ..
+   * cstart[j + 1]), all within crad[j] of (cx[j], cy[j]); lip bounds the field's gradient
+   * (FloorField.gradient_bound; not finite: no cluster is skipped) */
+  long nc;
+  long cstart[MAX_CLUSTERS + 1];
+  double cx[MAX_CLUSTERS], cy[MAX_CLUSTERS], crad[MAX_CLUSTERS];
+  double *cs0, *cs1;
+  double lip;
 } Foot;
 
 /* FloorField.lookup: bilinear, 0 (blocked) outside the grid */
@@ -43,16 +62,76 @@ static double lookup(const Field* F, double x, double y) {
   return (D[k] * (1 - fx) + D[k + ny] * fx) * (1 - fy) + (D[k + 1] * (1 - fx) + D[k + ny + 1] * fx) * fy;
 }
 
-/* Footprint.clearance */
-static double clearance(const Field* F, const Foot* P, double x, double y, double th) {
-  double c = cos(th), s = sin(th), m = INFINITY;
-  for (long i = 0; i < P->M; ++i) {
-    double px = x + c * P->o0[i] - s * P->o1[i];
-    double py = y + s * P->o0[i] + c * P->o1[i];
-    double v = lookup(F, px, py) - P->required;
-    if (v < m) m = v;
+/* slack (m) of the cluster bound over the rounding of the lookups it stands for */
+#define BOUND_EPS 1e-9
+
+/* The samples grouped by a CLUSTER_GRID x CLUSTER_GRID grid over their bounding box, so that
+ * a cluster far from every obstacle is cleared by one lookup at its centre: along a segment
+ * inside the grid the bilinear field changes by at most lip per metre, so every sample of
+ * cluster j reads at least lookup(centre) - lip * crad[j]. Returns 0, or -1 out of memory. */
+#define CLUSTER_GRID 3
+static int foot_clusters(Foot* P, double lip) {
+  long M = P->M, g = CLUSTER_GRID;
+  P->lip = lip;
+  P->nc = 0;
+  P->cs0 = malloc((size_t)(2 * (M > 0 ? M : 1)) * sizeof(double));
+  if (!P->cs0) return -1;
+  P->cs1 = P->cs0 + M;
+  double xl = INFINITY, xh = -INFINITY, yl = INFINITY, yh = -INFINITY;
+  for (long i = 0; i < M; ++i) {
+    xl = fmin(xl, P->o0[i]), xh = fmax(xh, P->o0[i]);
+    yl = fmin(yl, P->o1[i]), yh = fmax(yh, P->o1[i]);
   }
-  return m;
+  double wx = (xh - xl) / (double)g, wy = (yh - yl) / (double)g;
+  long n = 0;
+  for (long bx = 0; bx < g; ++bx) {
+    for (long by = 0; by < g; ++by) {
+      long first = n;
+      double ax = INFINITY, zx = -INFINITY, ay = INFINITY, zy = -INFINITY;
+      for (long i = 0; i < M; ++i) {
+        long ix = wx > 0 ? (long)((P->o0[i] - xl) / wx) : 0, iy = wy > 0 ? (long)((P->o1[i] - yl) / wy) : 0;
+        if (ix > g - 1) ix = g - 1;
+        if (iy > g - 1) iy = g - 1;
+        if (ix != bx || iy != by) continue;
+        P->cs0[n] = P->o0[i], P->cs1[n] = P->o1[i], ++n;
+        ax = fmin(ax, P->o0[i]), zx = fmax(zx, P->o0[i]), ay = fmin(ay, P->o1[i]), zy = fmax(zy, P->o1[i]);
+      }
+      if (n == first) continue;
+      long j = P->nc++;
+      P->cstart[j] = first;
+      P->cx[j] = 0.5 * (ax + zx), P->cy[j] = 0.5 * (ay + zy);
+      double r = 0.0;
+      for (long i = first; i < n; ++i) r = fmax(r, hypot(P->cs0[i] - P->cx[j], P->cs1[i] - P->cy[j]));
+      P->crad[j] = r;
+    }
+  }
+  P->cstart[P->nc] = n;
+  return 0;
+}
+
+/* (min over samples of lookup - required) >= thr, as Footprint.clearance(...) >= thr says:
+ * a cluster whose centre's bound clears thr is skipped; any other stops at its first sample
+ * below thr (the min is >= thr exactly when no sample is below it; a NaN counts for neither) */
+static int clear_at_least(const Field* F, const Foot* P, double x, double y, double th, double thr) {
+  double c = cos(th), s = sin(th);
+  int bound = isfinite(P->lip);
+  double hx = (double)(F->nx - 1), hy = (double)(F->ny - 1);
+  for (long j = 0; j < P->nc; ++j) {
+    if (bound) {
+      double px = x + c * P->cx[j] - s * P->cy[j], py = y + s * P->cx[j] + c * P->cy[j];
+      double gx = (px - F->ox) / F->res, gy = (py - F->oy) / F->res, rg = P->crad[j] / F->res + 1e-6;
+      /* the cluster's disc inside the interpolated grid: none of its samples reads the 0 outside */
+      if (gx - rg >= 0 && gy - rg >= 0 && gx + rg < hx && gy + rg < hy &&
+          lookup(F, px, py) - P->required - P->lip * P->crad[j] - BOUND_EPS >= thr)
+        continue;
+    }
+    for (long i = P->cstart[j]; i < P->cstart[j + 1]; ++i) {
+      double px = x + c * P->cs0[i] - s * P->cs1[i];
+      double py = y + s * P->cs0[i] + c * P->cs1[i];
+      if (lookup(F, px, py) - P->required < thr) return 0;
+    }
+  }
+  return 1;
 }
 
 /* Footprint.free */
@@ -60,7 +139,7 @@ static int foot_free(const Field* F, const Foot* P, double x, double y, double t
   double d = lookup(F, x, y);
   if (d >= P->reach + P->required + F->res) return 1;
   if (!(d > 0)) return 0;
-  return clearance(F, P, x, y, th) >= 0;
+  return clear_at_least(F, P, x, y, th, 0.0);
 }
 
 /* Python's float % with a positive divisor */
@@ -273,7 +352,8 @@ typedef struct {
 
 /* parameters, in this order (doubles): xy_tol, heading_tol, heuristic_weight,
  * switch_penalty, reverse_penalty, kappa_max, shot_step, shot_range, shot_margin,
- * shot_near_goal; ints: heading_bins, shot_every, max_expansions
+ * shot_near_goal, the field's gradient bound (FloorField.gradient_bound); ints:
+ * heading_bins, shot_every, max_expansions
  *
  * returns 0 ok, 1 budget, 2 no path, -1 out of memory, -2 a buffer too small;
  * out_n[0] = expansions, [1] chain length, [2] cusps, [3] tail length, [4] tail direction */
@@ -284,7 +364,7 @@ EXPORT int rlmm_hybrid_astar(const double* dist, long nx, long ny, double ox, do
                              const double* costs, const int* prim_dir, const double* dpar, const long* ipar,
                              double* chain, long chain_cap, double* tail, long tail_cap, long* out_n) {
   Field F = {dist, nx, ny, ox, oy, res};
-  Foot P = {off0, off1, M, required, reach};
+  Foot P = {off0, off1, M, required, reach, 0, {0}, {0}, {0}, {0}, NULL, NULL, INFINITY};
   double xy_tol = dpar[0], heading_tol = dpar[1], hw = dpar[2], switch_penalty = dpar[3], reverse_penalty = dpar[4];
   double kappa_max = dpar[5], shot_step = dpar[6], shot_range = dpar[7], shot_margin = dpar[8], shot_near = dpar[9];
   long bins = ipar[0], shot_every = ipar[1], max_exp = ipar[2];
@@ -302,7 +382,7 @@ EXPORT int rlmm_hybrid_astar(const double* dist, long nx, long ny, double ox, do
   long n_nodes = 0, nodes_cap = 1024;
   Heap heap = {NULL, 0, 0};
   int ret = 2;
-  if (!best || !nodes) {
+  if (!best || !nodes || foot_clusters(&P, dpar[10])) {
     ret = -1;
     goto done;
   }
@@ -383,11 +463,16 @@ EXPORT int rlmm_hybrid_astar(const double* dist, long nx, long ny, double ox, do
             ret = -2;
             goto done_loop;
           }
+          /* every pose must clear (the margin too, far from the goal): the verdict does not
+           * depend on the order, so a coarse pass over every SHOT_STRIDE-th pose runs first,
+           * and a blocked tail is found after a fraction of its poses */
           int ok = 1;
-          for (long i = 0; i < nq && ok; ++i) {
-            double cl = clearance(&F, &P, tail[3 * i], tail[3 * i + 1], tail[3 * i + 2]);
-            int far = (double)(nq - 1 - i) * shot_step > shot_near;
-            if (cl < 0 || (far && cl < shot_margin)) ok = 0;
+          for (long start = 0; start < SHOT_STRIDE && ok; ++start) {
+            for (long i = start; i < nq && ok; i += SHOT_STRIDE) {
+              int far = (double)(nq - 1 - i) * shot_step > shot_near;
+              double thr = (far && shot_margin > 0) ? shot_margin : 0.0;
+              if (!clear_at_least(&F, &P, tail[3 * i], tail[3 * i + 1], tail[3 * i + 2], thr)) ok = 0;
+            }
           }
           if (ok) {
             tail_n = nq;
@@ -478,6 +563,7 @@ done_loop:
   out_n[0] = expansions;
   free(wx);
 done:
+  free(P.cs0);
   free(best);
   free(nodes);
   free(heap.v);

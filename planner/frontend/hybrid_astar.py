@@ -53,6 +53,19 @@ class FloorField:
         """View of ``planner.world.floor.FloorGrid.clearance(band)`` with cell-centre origin."""
         return cls(floor.origin + 0.5 * floor.resolution, float(floor.resolution), floor.clearance(band))
 
+    @cached_property
+    def gradient_bound(self) -> float:
+        """A bound on the gradient's norm of ``lookup`` inside the grid (per metre; inf when the
+        distances are not all finite). In a cell the bilinear x slope is a blend of the two
+        x differences of its corners, so ``|d/dx| <= Lx = max |dist[i+1, j] - dist[i, j]| /
+        resolution`` (likewise y) and the norm is at most ``hypot(Lx, Ly)``; about sqrt(2)
+        for a Euclidean distance. The compiled search clears whole groups of footprint
+        samples with it (``hybrid_astar.c``, ``clear_at_least``)."""
+        d = self.dist
+        if d.shape[0] < 2 or d.shape[1] < 2 or not np.isfinite(d).all():
+            return math.inf
+        return float(math.hypot(np.abs(np.diff(d, axis=0)).max(), np.abs(np.diff(d, axis=1)).max()) / self.resolution)
+
     def lookup(self, xy: np.ndarray) -> np.ndarray:
         """Bilinear distance at points ``[..., 2]`` (outside the grid: 0, i.e. blocked)."""
         g = (np.asarray(xy, float) - self.origin) / self.resolution

@@ -81,7 +81,7 @@ def search(field, footprint, H, start, goal, prims, *, xy_tol: float, heading_to
     pdir = np.ascontiguousarray(prims.direction, dtype=np.int32)
     n_prims, n_sub = LX.shape
     dpar = np.array([xy_tol, heading_tol, heuristic_weight, switch_penalty, reverse_penalty, kappa_max, shot_step,
-                     SHOT_RANGE_M, SHOT_MARGIN_M, SHOT_NEAR_GOAL_M], dtype=np.float64)  # fmt: skip
+                     SHOT_RANGE_M, SHOT_MARGIN_M, SHOT_NEAR_GOAL_M, field.gradient_bound], dtype=np.float64)  # fmt: skip
     ipar = np.array([heading_bins, shot_every, max_expansions], dtype=np.int64)
     # a node chain visits each expanded node once (its ancestors were all expanded); a
     # Dubins tail is no longer than the first shot's budget (or the longest Dubins word)

@@ -166,6 +166,33 @@ def test_compiled_search_loop_equals_the_python_reference():
     assert {"ok", "budget_grid_fallback"} <= outcomes  # both ends of the search were compared
 
 
+def test_the_fields_gradient_bound_bounds_every_change_of_its_lookup():
+    """``FloorField.gradient_bound``, which lets the compiled search clear a group of footprint
+    samples from its centre: on a procedural room's field no two points inside the grid differ
+    by more than the bound times their distance (random pairs, close and far), the bound is
+    near sqrt(2) for a Euclidean distance, and it is off (inf) for a field that is not finite."""
+    from datagen.scenes import generate
+    from planner.expert import FLOOR_BAND
+
+    field = FloorField.from_floor_grid(generate(3).floor, FLOOR_BAND)
+    L = field.gradient_bound
+    assert 1.0 <= L <= 1.5
+    rng = np.random.default_rng(5)
+    lo = field.origin
+    hi = field.origin + field.resolution * (np.array(field.dist.shape) - 1) - 1e-9
+    a = rng.uniform(lo, hi, (20000, 2))
+    step = rng.normal(size=(20000, 2)) * rng.choice([0.01, 0.1, 1.0], (20000, 1))
+    b = a + step
+    inside = ((b >= lo) & (b < hi)).all(1)
+    a, b = a[inside], b[inside]
+    change = np.abs(field.lookup(b) - field.lookup(a))
+    dist = np.linalg.norm(b - a, axis=1)
+    assert (change <= L * dist + 1e-12).all()
+    assert (change / dist).max() > 0.9  # the pairs did reach the field's steep parts
+    blocked = FloorField(field.origin, field.resolution, np.where(field.dist > 1.0, np.inf, field.dist))
+    assert blocked.gradient_bound == math.inf
+
+
 def test_budget_fallback_keeps_off_obstacles_where_a_wider_passage_exists():
     """A 1 m thick wall with two openings: a 0.7 m one straight ahead (just wider than the
     base) and a 1.6 m one 1.6 m aside. The plain distance squeezes through the narrow one;
