@@ -70,6 +70,7 @@ static double lookup(const Field* F, double x, double y) {
  * inside the grid the bilinear field changes by at most lip per metre, so every sample of
  * cluster j reads at least lookup(centre) - lip * crad[j]. Returns 0, or -1 out of memory. */
 #define CLUSTER_GRID 3
+_Static_assert(CLUSTER_GRID * CLUSTER_GRID <= MAX_CLUSTERS, "more groups than Foot holds");
 static int foot_clusters(Foot* P, double lip) {
   long M = P->M, g = CLUSTER_GRID;
   P->lip = lip;
@@ -364,7 +365,7 @@ EXPORT int rlmm_hybrid_astar(const double* dist, long nx, long ny, double ox, do
                              const double* costs, const int* prim_dir, const double* dpar, const long* ipar,
                              double* chain, long chain_cap, double* tail, long tail_cap, long* out_n) {
   Field F = {dist, nx, ny, ox, oy, res};
-  Foot P = {off0, off1, M, required, reach, 0, {0}, {0}, {0}, {0}, NULL, NULL, INFINITY};
+  Foot P = {.o0 = off0, .o1 = off1, .M = M, .required = required, .reach = reach, .lip = INFINITY};
   double xy_tol = dpar[0], heading_tol = dpar[1], hw = dpar[2], switch_penalty = dpar[3], reverse_penalty = dpar[4];
   double kappa_max = dpar[5], shot_step = dpar[6], shot_range = dpar[7], shot_margin = dpar[8], shot_near = dpar[9];
   long bins = ipar[0], shot_every = ipar[1], max_exp = ipar[2];
