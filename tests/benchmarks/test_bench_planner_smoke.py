@@ -388,3 +388,21 @@ def test_bench_relaxed_counts_every_relaxed_plan_once(cache_dir, tmp_path, capsy
     with pytest.raises(SystemExit) as e:
         bench_relaxed.main(["--planner-option", "relaxed={no_such_key=1}", "--cache-dir", str(cache_dir)])
     assert e.value.code == 2 and "no_such_key" in capsys.readouterr().err
+
+
+def test_the_front_end_probe_gives_one_fingerprint_sampled_and_cached(tmp_path, capsys):
+    """``benchmarks/bench_frontend.py`` on 2 tasks: the guesses' fingerprint is the same when
+    the task set is sampled and when it is read back from the cache, and every task is timed."""
+    import re
+
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    import bench_frontend
+
+    prints = []
+    for _ in range(2):
+        assert bench_frontend.main(["--tasks", "2", "--scenes", "1", "--cache-dir", str(tmp_path)]) == 0
+        prints.append(capsys.readouterr().out)
+    assert "(sampled)" in prints[0] and "(cached)" in prints[1]
+    found = [re.search(r"front end: [0-9.]+ s over (\d+) tasks.*fingerprint ([0-9a-f]{12})", p) for p in prints]
+    assert all(found) and {m.group(1) for m in found} == {"2"}
+    assert found[0].group(2) == found[1].group(2)
