@@ -47,8 +47,7 @@ def main(argv=None) -> int:
     digest = hashlib.sha1()
     per_reason: dict[str, list[float]] = defaultdict(list)
     for scene, _world, _checker, group in scenes_of(robot, ts["tasks"]):
-        planner.set_scene(scene)
-        for t in group:
+        for t in group:  # front_end sets the scene itself
             t0 = time.perf_counter()
             guess, duration, reason, info = planner.front_end(scene, t, np.random.default_rng(t.seed))
             per_reason[info.get("astar_reason", reason)].append(time.perf_counter() - t0)

@@ -395,8 +395,7 @@ def test_the_front_end_probe_gives_one_fingerprint_sampled_and_cached(tmp_path, 
     the task set is sampled and when it is read back from the cache, and every task is timed."""
     import re
 
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    import bench_frontend
+    import bench_frontend  # benchmarks/ is on the path (top of this file)
 
     prints = []
     for _ in range(2):
